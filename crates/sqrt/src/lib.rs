@@ -10,6 +10,7 @@ pub mod gauge;
 mod householder;
 pub mod kernels;
 pub mod landmark;
+pub mod linearization;
 pub mod marg;
 pub mod rcs;
 pub mod schur;

@@ -1,0 +1,58 @@
+//! The one back-end interface (DESIGN.md "seams"): both estimators, the smoother (seed 001) and
+//! the filter (seed 000), implement [`Backend`]; the pipeline, the CLI, the evaluation and the
+//! tests only see this trait, [`Estimate`] and [`Diagnostics`].
+//!
+//! Contract: measurements arrive in time order. Before [`Backend::add_frame`] is called for a
+//! frame at `t`, every IMU sample up to and including the first one at or after `t` has been
+//! given to [`Backend::add_imu`] (VIO needs the interval covered; the pipeline holds the frame
+//! back until then, as OpenVINS's and Basalt's drivers do).
+
+use geometry::Scalar;
+use imu::NavState;
+use measurement::{FeatureFrame, ImuSample};
+use std::collections::BTreeMap;
+
+mod diagnostics;
+pub use diagnostics::{Diagnostics, GaugeEntry, GaugeDeltas, StageClock, StageTimes};
+
+/// The estimate a back end gives for one camera frame (the online, not smoothed, state).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Estimate<S: Scalar> {
+    /// Frame time, ns (IMU clock).
+    pub t_ns: i64,
+    /// Navigation state of the IMU at `t_ns` (`T_w_i`, velocity, biases).
+    pub state: NavState<S>,
+    /// Marginal covariance of the pose, rows/cols `[δp, δφ]` in the [`NavState::boxplus`]
+    /// tangent (world-frame rotation error), when the back end has one.
+    pub pose_cov: Option<[[f64; 6]; 6]>,
+}
+
+/// Errors a back end reports. A back end that returns an error for a frame can still be fed
+/// the next frames; [`BackendError::Fatal`] means it cannot go on.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BackendError {
+    /// The input breaks the contract (e.g. time going backwards); the item is skipped.
+    #[error("back end: {0}")]
+    BadInput(String),
+    /// The estimator cannot go on.
+    #[error("back end failed: {0}")]
+    Fatal(String),
+}
+
+/// A visual(-inertial) odometry back end over precision `S`.
+pub trait Backend<S: Scalar>: Send {
+    /// Short name for reports (`smoother`, `filter`).
+    fn name(&self) -> &'static str;
+    /// Variant label for reports (e.g. `ns/sqrt`, `srf-pqr`).
+    fn variant(&self) -> String;
+    /// Feeds one IMU sample (ignored by VO back ends).
+    fn add_imu(&mut self, sample: &ImuSample) -> Result<(), BackendError>;
+    /// Processes one (multi-)camera frame of feature observations and returns the estimate at
+    /// its time, or `None` while the back end is not initialized.
+    fn add_frame(&mut self, frame: &FeatureFrame) -> Result<Option<Estimate<S>>, BackendError>;
+    /// Diagnostics collected so far (stage times, counters, gauge, series).
+    fn diagnostics(&self) -> &Diagnostics;
+}
+
+/// Scalar values of a configuration, for `--print-config` and reports.
+pub type ConfigMap = BTreeMap<String, serde_json::Value>;

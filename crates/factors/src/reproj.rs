@@ -1,0 +1,236 @@
+//! Reprojection of a landmark hosted in a keyframe camera (Basalt's parametrization): a
+//! stereographic bearing `a ∈ R²` in the host camera and the inverse *Euclidean distance* `ρ`,
+//! i.e. `p_h = π⁻¹(a) / ρ`. The point in the target camera, in homogeneous scale,
+//!
+//! ```text
+//!   q   = R_i_ch·b + t_i_ch·ρ                     (host IMU frame,   b = π⁻¹(a))
+//!   X   = R_w_ih·q + p_w_ih·ρ                     (world)
+//!   Y   = X − p_w_it·ρ
+//!   p_t = R_ct_i·(R_w_itᵀ·Y − t_i_ct·ρ)           (target camera; = ρ·(true point))
+//! ```
+//!
+//! is projected by the target camera (projection is invariant to the positive scale ρ). The
+//! Jacobians w.r.t. `[δp, δφ]` of host and target follow from `X → X + ρδp_h − [R_w_ih q]×δφ_h`
+//! and `R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)`.
+
+use camera::Camera;
+use geometry::{SE3, Scalar};
+use nalgebra::{Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
+
+/// A landmark hosted in a keyframe camera: stereographic bearing and inverse distance (1/m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InvDistLandmark<S: Scalar> {
+    /// Stereographic bearing in the host camera.
+    pub dir: Vector2<S>,
+    /// Inverse Euclidean distance from the host camera centre, 1/m.
+    pub inv_dist: S,
+}
+
+impl<S: Scalar> InvDistLandmark<S> {
+    /// From a point in the host camera frame.
+    pub fn from_point(p_h: &Vector3<S>) -> Self {
+        Self {
+            dir: camera::stereographic_project(p_h),
+            inv_dist: S::one() / p_h.norm(),
+        }
+    }
+    /// The point in the host camera frame.
+    pub fn point(&self) -> Vector3<S> {
+        camera::stereographic_unproject(&self.dir) / self.inv_dist
+    }
+}
+
+/// A linearized inverse-distance reprojection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprojInvDist<S: Scalar> {
+    /// `π(p_t) − z`, pixels.
+    pub r: Vector2<S>,
+    /// ∂r/∂[δp, δφ] of the host IMU pose.
+    pub d_host: SMatrix<S, 2, 6>,
+    /// ∂r/∂[δp, δφ] of the target IMU pose.
+    pub d_target: SMatrix<S, 2, 6>,
+    /// ∂r/∂[a, ρ] of the landmark.
+    pub d_lm: SMatrix<S, 2, 3>,
+    /// The landmark in the target camera (homogeneous scale ρ·point); its z sign tells
+    /// "in front".
+    pub p_t: Vector3<S>,
+}
+
+/// Reprojects `lm` (hosted in camera `ch` of IMU pose `t_w_ih`) into camera `ct` of IMU pose
+/// `t_w_it`, observed at pixel `z`. `t_i_ch`, `t_i_ct` are the extrinsics. Returns `None` when
+/// the projection is invalid (behind the camera, outside the model's domain). With
+/// `same_frame` the pose Jacobians are returned as exact zeros (host and target columns are
+/// the same slot and cancel analytically).
+#[allow(clippy::too_many_arguments)]
+pub fn reproject_inv_dist<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    t_w_ih: &SE3<S>,
+    t_w_it: &SE3<S>,
+    t_i_ch: &SE3<S>,
+    t_i_ct: &SE3<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+    same_frame: bool,
+) -> Option<ReprojInvDist<S>> {
+    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let rho = lm.inv_dist;
+    let r_ich = t_i_ch.r.matrix();
+    let q = r_ich * b + t_i_ch.t * rho;
+    let r_wh = t_w_ih.r.matrix();
+    let rq = r_wh * q;
+    let x = rq + t_w_ih.t * rho;
+    let y = x - t_w_it.t * rho;
+    let r_wt_t = t_w_it.r.matrix().transpose();
+    let r_ct_i = t_i_ct.r.matrix().transpose();
+    let r_ct_w: Matrix3<S> = r_ct_i * r_wt_t;
+    let p_t = r_ct_w * y - r_ct_i * t_i_ct.t * rho;
+    let (uv, j_p, _) = cam_t.project_with_jacobians(&p_t)?;
+    let r = uv - z;
+    // d p_t / d[a, ρ]
+    let dp_da = r_ct_w * r_wh * r_ich * db_da;
+    let dp_drho = r_ct_w * (r_wh * t_i_ch.t + t_w_ih.t - t_w_it.t) - r_ct_i * t_i_ct.t;
+    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
+    d_lm.fixed_view_mut::<2, 2>(0, 0).copy_from(&(j_p * dp_da));
+    d_lm.set_column(2, &(j_p * dp_drho));
+    let mut d_host = SMatrix::<S, 2, 6>::zeros();
+    let mut d_target = SMatrix::<S, 2, 6>::zeros();
+    if !same_frame {
+        let jw: Matrix2x3<S> = j_p * r_ct_w;
+        d_host.fixed_view_mut::<2, 3>(0, 0).copy_from(&(jw * rho));
+        d_host
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(-jw * geometry::SO3::hat(&rq)));
+        d_target
+            .fixed_view_mut::<2, 3>(0, 0)
+            .copy_from(&(-jw * rho));
+        d_target
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(jw * geometry::SO3::hat(&y)));
+    }
+    let ok = r.iter().all(|v| v.finite())
+        && d_lm.iter().all(|v| v.finite())
+        && d_host.iter().all(|v| v.finite())
+        && d_target.iter().all(|v| v.finite());
+    ok.then_some(ReprojInvDist {
+        r,
+        d_host,
+        d_target,
+        d_lm,
+        p_t,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use camera::CameraModelKind;
+    use geometry::SO3;
+    use nalgebra::SVector;
+
+    fn cam<S: Scalar>() -> Camera<S> {
+        Camera::<f64>::from_params(
+            CameraModelKind::PinholeRadtan,
+            &[458.0, 457.0, 367.0, 248.0, -0.28, 0.07, 0.0002, 1.8e-5],
+        )
+        .unwrap()
+        .cast()
+    }
+
+    fn pose<S: Scalar>(t: [f64; 3], w: [f64; 3]) -> SE3<S> {
+        SE3::new(
+            SO3::exp(&Vector3::new(w[0], w[1], w[2])),
+            Vector3::new(t[0], t[1], t[2]),
+        )
+        .cast()
+    }
+
+    fn plus<S: Scalar>(t: &SE3<S>, d: &SVector<S, 6>) -> SE3<S> {
+        let dp = Vector3::new(d[0], d[1], d[2]);
+        let dphi = Vector3::new(d[3], d[4], d[5]);
+        SE3::new(SO3::exp(&dphi) * t.r, t.t + dp)
+    }
+
+    /// Central differences of the three Jacobians, relative error scaled to the precision.
+    fn check<S: Scalar>(tol: f64, h: f64) {
+        let c = cam::<S>();
+        let t_i_c0 = pose::<S>([0.02, -0.01, 0.005], [0.01, 1.57, -0.02]);
+        let t_i_c1 = pose::<S>([0.03, 0.1, -0.002], [0.012, 1.56, -0.018]);
+        let t_w_h = pose::<S>([1.0, 2.0, 0.5], [0.1, 0.2, -0.3]);
+        let t_w_t = pose::<S>([1.2, 2.1, 0.45], [0.12, 0.18, -0.25]);
+        let p_w = Vector3::new(6.0, 2.5, 1.0);
+        // a landmark in front of the host camera cam0
+        let t_w_c0 = t_w_h * t_i_c0;
+        let p_h = t_w_c0.inverse().act(&p_w.map(S::c));
+        let lm = InvDistLandmark::from_point(&p_h);
+        let z = Vector2::new(S::c(300.0), S::c(200.0));
+        let f = |lm: &InvDistLandmark<S>, h: &SE3<S>, t: &SE3<S>| {
+            reproject_inv_dist(lm, h, t, &t_i_c0, &t_i_c1, &c, &z, false)
+                .unwrap()
+                .r
+        };
+        let base = reproject_inv_dist(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
+        // the point is the same as transforming p_w directly
+        let t_w_c1 = t_w_t * t_i_c1;
+        let direct = c.project(&t_w_c1.inverse().act(&p_w.map(S::c))).unwrap() - z;
+        assert!((direct - base.r).norm().f64() < tol * 1e3, "{direct} vs {}", base.r);
+        let hs = S::c(h);
+        let mut worst = 0.0f64;
+        for k in 0..6 {
+            let mut d = SVector::<S, 6>::zeros();
+            d[k] = hs;
+            let num_h = (f(&lm, &plus(&t_w_h, &d), &t_w_t) - f(&lm, &plus(&t_w_h, &(-d)), &t_w_t))
+                / (S::c(2.0) * hs);
+            let num_t = (f(&lm, &t_w_h, &plus(&t_w_t, &d)) - f(&lm, &t_w_h, &plus(&t_w_t, &(-d))))
+                / (S::c(2.0) * hs);
+            worst = worst.max(rel(&num_h, &base.d_host.column(k).into_owned()));
+            worst = worst.max(rel(&num_t, &base.d_target.column(k).into_owned()));
+        }
+        for k in 0..3 {
+            let mut lp = lm;
+            let mut lmn = lm;
+            if k < 2 {
+                lp.dir[k] += hs * S::c(0.1);
+                lmn.dir[k] -= hs * S::c(0.1);
+            } else {
+                lp.inv_dist += hs * S::c(0.1);
+                lmn.inv_dist -= hs * S::c(0.1);
+            }
+            let num = (f(&lp, &t_w_h, &t_w_t) - f(&lmn, &t_w_h, &t_w_t)) / (S::c(0.2) * hs);
+            worst = worst.max(rel(&num, &base.d_lm.column(k).into_owned()));
+        }
+        assert!(worst < tol, "{}: worst relative Jacobian error {worst:e}", S::NAME);
+    }
+
+    fn rel<S: Scalar>(a: &Vector2<S>, b: &Vector2<S>) -> f64 {
+        let d = (a - b).norm().f64();
+        d / (1.0 + b.norm().f64())
+    }
+
+    #[test]
+    fn inv_dist_jacobians_f64() {
+        check::<f64>(1e-6, 1e-6);
+    }
+
+    #[test]
+    fn inv_dist_jacobians_f32() {
+        check::<f32>(3e-2, 1e-2);
+    }
+
+    #[test]
+    fn same_frame_pose_jacobians_cancel() {
+        // host = target frame, different cameras: the analytic host and target Jacobians
+        // (computed as separate frames) sum to zero, so the zero shortcut is exact.
+        let c = cam::<f64>();
+        let t_i_c0 = pose::<f64>([0.02, -0.01, 0.005], [0.01, 1.57, -0.02]);
+        let t_i_c1 = pose::<f64>([0.03, 0.1, -0.002], [0.012, 1.56, -0.018]);
+        let t_w = pose::<f64>([1.0, 2.0, 0.5], [0.1, 0.2, -0.3]);
+        let lm = InvDistLandmark::from_point(&Vector3::new(0.3, -0.2, 4.0));
+        let z = Vector2::new(300.0, 200.0);
+        let a = reproject_inv_dist(&lm, &t_w, &t_w, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
+        let s = a.d_host + a.d_target;
+        assert!(s.norm() < 1e-9 * a.d_host.norm(), "{s}");
+        let b = reproject_inv_dist(&lm, &t_w, &t_w, &t_i_c0, &t_i_c1, &c, &z, true).unwrap();
+        assert_eq!(b.d_host, SMatrix::<f64, 2, 6>::zeros());
+        assert!((a.r - b.r).norm() < 1e-12);
+    }
+}

@@ -1,0 +1,1 @@
+//! Square-root sliding-window smoother (seed 001).
