@@ -13,6 +13,8 @@ use measurement::{FeatureFrame, ImuSample};
 use std::collections::BTreeMap;
 
 mod diagnostics;
+mod init;
+pub use init::GroundTruth;
 pub use diagnostics::{Diagnostics, GaugeEntry, GaugeDeltas, StageClock, StageTimes};
 
 /// The estimate a back end gives for one camera frame (the online, not smoothed, state).
