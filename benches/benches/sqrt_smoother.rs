@@ -4,6 +4,8 @@
 //!
 //! FLOP formulas (useful work only, no padding):
 //! - landmark QR, m = 2·n_obs rows, w = 6k + 4 used columns: Σ_{j<3} 4(m−j)·w
+//! - landmark Schur factor (SC), p = 6k: m·p(p+1) + 2mp (JpᵀJp, Jpᵀr) + 8mp (H_lp, b_l) + 3p²
+//!   (the local Schur update); counted as useful work of the same job as the QR row
 //! - RCS accumulation, per block m = 2·n_obs nullspace rows, p = 6k: m·p(p+1) + 2mp
 //! - LDLT / Cholesky solve of n columns: n³/3 + 2n²
 //! - flat QR of m × (n+1): Σ_{j<n} 4(m−j)(n+1−j) (Householder: 2mn² − 2n³/3 for square-ish)
@@ -17,7 +19,8 @@ use rand_chacha::ChaCha8Rng;
 use rootvio_benches::{Row, print_table, single_core_peak_gflops, time_median};
 use sqrt::SqrtScalar;
 use sqrt::landmark::{LandmarkBlock, POSE_DIM};
-use sqrt::marg::{RankThreshold, marginalize_in_place, marginalize_scratch};
+use sqrt::linearization::{LandmarkLinearization, SchurBlock};
+use sqrt::marg::{RankThreshold, SqrtPrior, flat_qr_marginalize_into, flat_qr_marginalize_scratch};
 use sqrt::rcs::{
     LocalSystem, Rcs, RcsBlock, RcsWorkspace, SolveWorkspace, SolverKind, accumulate,
     solve_damped_with,
@@ -107,8 +110,28 @@ fn landmark_qr<S: SqrtScalar>(n_obs: usize, k: usize) -> f64 {
     )
 }
 
+/// Landmark Schur factorization (`--opt sc`) of the same block.
+fn landmark_sc<S: SqrtScalar>(n_obs: usize, k: usize) -> f64 {
+    let mut r = ChaCha8Rng::seed_from_u64(1);
+    let tmpl = block::<S>(&mut r, n_obs, k, 0);
+    let mut sc = SchurBlock::<S>::default();
+    sc.block_mut().clone_from(&tmpl);
+    measure(
+        || {
+            sc.factor_damped(S::c(0.0)).unwrap();
+            black_box(&sc);
+        },
+        0.25,
+    )
+}
+
+fn sc_flops(n_obs: usize, k: usize) -> f64 {
+    let (m, p) = ((2 * n_obs) as f64, (6 * k) as f64);
+    m * p * (p + 1.0) + 2.0 * m * p + 8.0 * m * p + 3.0 * p * p
+}
+
 /// A window of `np` poses with `nl` landmarks of 2–30 observations (seen by up to 8 poses).
-fn window<S: SqrtScalar>(np: usize, nl: usize) -> (Vec<LandmarkBlock<S>>, f64) {
+fn window<S: SqrtScalar, L: LandmarkLinearization<S>>(np: usize, nl: usize) -> (Vec<L>, f64) {
     let mut r = ChaCha8Rng::seed_from_u64(2);
     let mut flops = 0.0;
     let blocks = (0..nl)
@@ -116,9 +139,11 @@ fn window<S: SqrtScalar>(np: usize, nl: usize) -> (Vec<LandmarkBlock<S>>, f64) {
             let n_obs = 2 + (l * 7) % 29;
             let k = n_obs.min(8).min(np);
             let base = (l * 3) % (np - k + 1);
-            let mut b = block::<S>(&mut r, n_obs, k, base);
-            let mut buf = MemBuffer::new(LandmarkBlock::<S>::qr_scratch(n_obs));
-            b.qr_in_place(MemStack::new(&mut buf)).unwrap();
+            let mut b = L::default();
+            b.block_mut()
+                .clone_from(&block::<S>(&mut r, n_obs, k, base));
+            let mut buf = MemBuffer::new(L::factor_scratch(n_obs));
+            b.factor(MemStack::new(&mut buf)).unwrap();
             let (m, p) = ((2 * n_obs) as f64, (6 * k) as f64);
             flops += m * p * (p + 1.0) + 2.0 * m * p;
             b
@@ -127,8 +152,12 @@ fn window<S: SqrtScalar>(np: usize, nl: usize) -> (Vec<LandmarkBlock<S>>, f64) {
     (blocks, flops)
 }
 
-fn rcs_accumulate<S: SqrtScalar>(np: usize, nl: usize, threads: usize) -> (f64, f64) {
-    let (blocks, flops) = window::<S>(np, nl);
+fn rcs_accumulate<S: SqrtScalar, L: LandmarkLinearization<S>>(
+    np: usize,
+    nl: usize,
+    threads: usize,
+) -> (f64, f64) {
+    let (blocks, flops) = window::<S, L>(np, nl);
     let n = 6 * np;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -136,7 +165,17 @@ fn rcs_accumulate<S: SqrtScalar>(np: usize, nl: usize, threads: usize) -> (f64, 
         .unwrap();
     let mut ws = RcsWorkspace::default();
     let mut sys = Rcs::zeros(n);
-    let t = pool.install(|| measure(|| accumulate(&blocks, n, &mut ws, &mut sys).unwrap(), 0.3));
+    let par = if threads > 1 {
+        Par::rayon(threads)
+    } else {
+        Par::Seq
+    };
+    let t = pool.install(|| {
+        measure(
+            || accumulate(&blocks, n, &mut ws, &mut sys, par).unwrap(),
+            0.3,
+        )
+    });
     (t, flops)
 }
 
@@ -181,7 +220,7 @@ fn flat_qr_flops(m: usize, n: usize) -> f64 {
         .sum()
 }
 
-fn sc_flops(m: usize, n: usize, nm: usize) -> f64 {
+fn sc_marg_flops(m: usize, n: usize, nm: usize) -> f64 {
     let (m, n, nm, nk) = (m as f64, n as f64, nm as f64, (n - nm) as f64);
     m * n * (n + 1.0) + 2.0 * m * n + 2.0 * nm * nk * nk + 2.0 * nm * nm * nk + nk * nk * nk / 3.0
 }
@@ -189,19 +228,24 @@ fn sc_flops(m: usize, n: usize, nm: usize) -> f64 {
 fn flat_qr_marg<S: SqrtScalar>(m: usize, n: usize, nm: usize) -> f64 {
     let tmpl = stacked::<S>(m, n);
     let mut a = tmpl.clone();
-    let mut buf = MemBuffer::new(marginalize_scratch::<S>(m, n + 1));
+    let mut buf = MemBuffer::new(flat_qr_marginalize_scratch::<S>(m, n + 1));
     let tol = RankThreshold::default_for::<S>();
+    let mut prior = SqrtPrior {
+        j: Mat::zeros(0, 0),
+        r: Vec::new(),
+    };
     measure_minus_copy(
         &tmpl,
         &mut a,
         |a, t| a.copy_from(t),
         |a| {
-            black_box(marginalize_in_place(
+            black_box(flat_qr_marginalize_into(
                 a.as_mut(),
                 nm,
                 tol,
                 Par::Seq,
                 MemStack::new(&mut buf),
+                &mut prior,
             ));
         },
         0.3,
@@ -302,9 +346,18 @@ fn main() {
             seconds_f64: landmark_qr::<f64>(n_obs, k),
             flops: qr_flops(n_obs, k),
         });
+        if k < 10 {
+            rows.push(Row {
+                kernel: "landmark Schur factor (SC)".into(),
+                size: format!("{n_obs} obs × {} pose cols", 6 * k),
+                seconds_f32: landmark_sc::<f32>(n_obs, k),
+                seconds_f64: landmark_sc::<f64>(n_obs, k),
+                flops: sc_flops(n_obs, k),
+            });
+        }
     }
     print_table(
-        "Landmark block nullspace QR (3 Householder, compact WY on whole rows)",
+        "Landmark elimination: nullspace QR (3 Householder, compact WY on whole rows) and SC",
         &rows,
         p32,
         p64,
@@ -318,13 +371,27 @@ fn main() {
         (17, 300, 2),
         (33, 400, 2),
     ] {
-        let (t32, f) = rcs_accumulate::<f32>(np, nl, th);
-        let (t64, _) = rcs_accumulate::<f64>(np, nl, th);
+        let (t32, f) = rcs_accumulate::<f32, LandmarkBlock<f32>>(np, nl, th);
+        let (t64, _) = rcs_accumulate::<f64, LandmarkBlock<f64>>(np, nl, th);
         rows.push(Row {
             kernel: format!(
                 "RCS accumulate ({th} thread{})",
                 if th > 1 { "s" } else { "" }
             ),
+            size: format!("{} cols, {nl} landmarks", 6 * np),
+            seconds_f32: t32,
+            seconds_f64: t64,
+            flops: f,
+        });
+    }
+    for &(np, nl) in &[(10, 200), (33, 400)] {
+        let (t32, _) = rcs_accumulate::<f32, SchurBlock<f32>>(np, nl, 1);
+        let (t64, _) = rcs_accumulate::<f64, SchurBlock<f64>>(np, nl, 1);
+        // the SC blocks only copy and scatter their factored H̃ (the Gram work is in factor):
+        // the NS FLOP count makes the rate comparable in time with the NS rows, not a real rate
+        let (_, f) = window::<f32, LandmarkBlock<f32>>(np, nl);
+        rows.push(Row {
+            kernel: "RCS accumulate SC blocks (1 thread; NS-equivalent FLOPs)".into(),
             size: format!("{} cols, {nl} landmarks", 6 * np),
             seconds_f32: t32,
             seconds_f64: t64,
@@ -387,14 +454,14 @@ fn main() {
             size: format!("{m}×{n}, μ = {nm}"),
             seconds_f32: sc_marg::<f32>(m, n, nm, false),
             seconds_f64: sc_marg::<f64>(m, n, nm, false),
-            flops: sc_flops(m, n, nm) - ((n - nm).pow(3) as f64) / 3.0,
+            flops: sc_marg_flops(m, n, nm) - ((n - nm).pow(3) as f64) / 3.0,
         });
         rows.push(Row {
             kernel: "SC marginalization + LDLT sqrt".into(),
             size: format!("{m}×{n}, μ = {nm}"),
             seconds_f32: sc_marg::<f32>(m, n, nm, true),
             seconds_f64: sc_marg::<f64>(m, n, nm, true),
-            flops: sc_flops(m, n, nm),
+            flops: sc_marg_flops(m, n, nm),
         });
     }
     print_table(

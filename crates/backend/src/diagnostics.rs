@@ -74,7 +74,10 @@ impl Diagnostics {
     }
     /// Appends `(t_ns, v)` to series `name`.
     pub fn push_series(&mut self, name: &str, t_ns: i64, v: f64) {
-        self.series.entry(name.to_string()).or_default().push((t_ns, v));
+        self.series
+            .entry(name.to_string())
+            .or_default()
+            .push((t_ns, v));
     }
 }
 

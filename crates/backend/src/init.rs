@@ -67,7 +67,10 @@ mod tests {
     fn row(t_ns: i64, x: f64, yaw: f64) -> NavStateRecord {
         NavStateRecord {
             t_ns,
-            pose: SE3::new(SO3::exp(&Vector3::new(0.0, 0.0, yaw)), Vector3::new(x, 0.0, 0.0)),
+            pose: SE3::new(
+                SO3::exp(&Vector3::new(0.0, 0.0, yaw)),
+                Vector3::new(x, 0.0, 0.0),
+            ),
             vel: Vector3::new(x, 0.0, 0.0),
             bias_gyro: Vector3::zeros(),
             bias_accel: Vector3::new(0.0, 0.0, x),

@@ -14,8 +14,14 @@ use std::collections::BTreeMap;
 
 mod diagnostics;
 mod init;
+pub mod pipeline;
+pub mod report;
+pub use diagnostics::{Diagnostics, GaugeDeltas, GaugeEntry, StageClock, StageTimes};
 pub use init::GroundTruth;
-pub use diagnostics::{Diagnostics, GaugeEntry, GaugeDeltas, StageClock, StageTimes};
+pub use pipeline::{
+    PipelineError, PipelineMode, PipelineOptions, PipelineOutput, Progress, run_pipeline,
+};
+pub use report::{RunInfo, RunReport, estimates_trajectory};
 
 /// The estimate a back end gives for one camera frame (the online, not smoothed, state).
 #[derive(Clone, Debug, PartialEq)]

@@ -295,6 +295,16 @@ impl<S: Scalar> Camera<S> {
         dispatch!(self, m => m.project_with_jacobians(p_c).map(|(uv, jp, ji)| (uv, jp, to_dyn(ji))))
     }
 
+    /// Projection with `d uv / d p_c` (2×3) and `d uv / d intrinsics` padded to a fixed 2×8
+    /// (the first `n_params()` columns are valid, the rest zero). Allocation-free, for hot loops
+    /// that cannot use the per-model [`CameraModel`] trait directly.
+    pub fn project_with_jacobians_fixed(
+        &self,
+        p_c: &Vector3<S>,
+    ) -> Option<(Vector2<S>, Matrix2x3<S>, SMatrix<S, 2, 8>)> {
+        dispatch!(self, m => m.project_with_jacobians(p_c).map(|(uv, jp, ji)| (uv, jp, pad8(&ji))))
+    }
+
     /// Unprojects a distorted pixel to a unit bearing; `None` = invalid.
     pub fn unproject(&self, uv: &Vector2<S>) -> Option<Vector3<S>> {
         dispatch!(self, m => m.unproject(uv))
@@ -320,6 +330,14 @@ impl<S: Scalar> Camera<S> {
             Camera::Eucm(m) => Camera::Eucm(Eucm::from_vector(&cast_vec(&m.vector()))),
         }
     }
+}
+
+/// Copies a 2×N intrinsics Jacobian (N ≤ 8) into the left columns of a zeroed 2×8.
+#[inline]
+fn pad8<S: Scalar, const N: usize>(j: &SMatrix<S, 2, N>) -> SMatrix<S, 2, 8> {
+    let mut out = SMatrix::<S, 2, 8>::zeros();
+    out.fixed_view_mut::<2, N>(0, 0).copy_from(j);
+    out
 }
 
 fn cast_vec<S: Scalar, T: Scalar, const N: usize>(v: &SVector<S, N>) -> SVector<T, N> {

@@ -1,9 +1,26 @@
 //! `rootvio run`: odometry on a dataset.
+//!
+//! The effective configuration is the defaults, then the `--config` file, then the flags;
+//! `--print-config` prints it as TOML (which `--config` reads back) and exits. The precision is
+//! matched once and the generic [`run`] does the rest: open the dataset, build the back end,
+//! run the pipeline ([`backend::run_pipeline`]), write the trajectory and the report.
 
 use crate::CliError;
+use crate::run_config::{BackendKind, InitKind, RunConfig};
+use backend::{
+    Backend, GroundTruth, PipelineMode, PipelineOptions, Progress, RunInfo, RunReport, run_pipeline,
+};
 use clap::{Args, ValueEnum};
+use datasets::{Dataset, DatasetInfo, Format as DataFormat, OpenOptions};
+use eval::AlignMode;
 use geometry::Precision;
-use std::path::PathBuf;
+use serde::de::DeserializeOwned;
+use smoother::{MargKind, OptKind, Smoother};
+use sqrt::SqrtScalar;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use trajectory::{NavStateRecord, Trajectory};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum Format {
@@ -14,10 +31,9 @@ pub enum Format {
     Stream,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum Backend {
-    Smoother,
-    Filter,
+/// Parses a value of a serde enum from its serialized name (`ns`, `sc-ldlt`, …).
+fn serde_enum<T: DeserializeOwned>(s: &str) -> Result<T, String> {
+    serde_json::from_value(serde_json::Value::String(s.to_string())).map_err(|e| e.to_string())
 }
 
 #[derive(Args, Debug)]
@@ -28,34 +44,442 @@ pub struct RunArgs {
     /// Dataset format.
     #[arg(long, value_enum, default_value = "auto")]
     pub format: Format,
-    /// Back end.
-    #[arg(long, value_enum, default_value = "smoother")]
-    pub backend: Backend,
-    /// Floating-point precision of the whole pipeline.
-    #[arg(long, default_value = "f64")]
-    pub precision: Precision,
+    /// Back end [default: smoother].
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendKind>,
+    /// Floating-point precision of the whole pipeline: f32 or f64 [default: f64].
+    #[arg(long, value_name = "f32|f64")]
+    pub precision: Option<Precision>,
     /// Visual odometry only (no IMU).
     #[arg(long)]
     pub vo: bool,
-    /// Calibration file overriding the dataset's own.
-    #[arg(long)]
+    /// Calibration file overriding the dataset's own (Kalibr camchain YAML, with
+    /// kalibr_imu_chain.yaml beside it when present, or Basalt JSON).
+    #[arg(long, value_name = "FILE")]
     pub calib: Option<PathBuf>,
-    /// Back-end configuration file.
-    #[arg(long)]
+    /// Configuration file (TOML: sections [run] and [smoother]; see --print-config).
+    #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Write the estimated trajectory (TUM format).
+    /// Print the effective configuration (defaults + --config + flags) as TOML and exit.
     #[arg(long)]
+    pub print_config: bool,
+    /// Smoother: landmark elimination, ns (nullspace QR) or sc (Schur complement).
+    #[arg(long, value_parser = serde_enum::<OptKind>, value_name = "ns|sc")]
+    pub opt: Option<OptKind>,
+    /// Smoother: marginalization, sqrt (flat QR), sc (Schur) or sc-ldlt.
+    #[arg(long, value_parser = serde_enum::<MargKind>, value_name = "sqrt|sc|sc-ldlt")]
+    pub marg: Option<MargKind>,
+    /// Filter: update form, pqr (SRF, permuted QR), llt (SRF, Cholesky) or ekf (baseline).
+    #[arg(long, value_parser = serde_enum::<filter::UpdateKind>, value_name = "pqr|llt|ekf")]
+    pub update: Option<filter::UpdateKind>,
+    /// Worker threads of the back end.
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Initialization: gt (from the ground truth at the first frame) or data [default: gt
+    /// when the dataset has ground truth].
+    #[arg(long, value_enum)]
+    pub init: Option<InitKind>,
+    /// Alignment for the report's ATE: none, se3 or posyaw [default: se3].
+    #[arg(long, value_name = "none|se3|posyaw")]
+    pub align: Option<AlignMode>,
+    /// Write the per-frame (online) estimates as a TUM trajectory.
+    #[arg(long, value_name = "FILE")]
     pub out_traj: Option<PathBuf>,
-    /// Write a JSON report.
-    #[arg(long)]
+    /// Write the JSON run report.
+    #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
 }
 
-pub fn execute(_a: RunArgs) -> Result<(), CliError> {
-    Err(CliError::NotAvailable(
-        "rootvio run (the back ends are not in yet)",
-    ))
+/// Defaults, then the `--config` file, then the flags.
+pub fn effective_config(a: &RunArgs) -> Result<RunConfig, CliError> {
+    let mut c = match &a.config {
+        Some(p) => RunConfig::load(p)?,
+        None => RunConfig::default(),
+    };
+    if let Some(b) = a.backend {
+        c.run.backend = b;
+    }
+    if let Some(p) = a.precision {
+        c.run.precision = p;
+    }
+    if a.vo {
+        c.run.vo = true;
+    }
+    if let Some(i) = a.init {
+        c.run.init = i;
+    }
+    if let Some(al) = a.align {
+        c.run.align = al;
+    }
+    if let Some(o) = a.opt {
+        c.smoother.opt = o;
+    }
+    if let Some(m) = a.marg {
+        c.smoother.marg = m;
+    }
+    if let Some(u) = a.update {
+        c.filter.update = u;
+    }
+    if let Some(t) = a.threads {
+        if t == 0 {
+            return Err(CliError::Msg("--threads must be at least 1".into()));
+        }
+        c.smoother.threads = t;
+    }
+    if c.run.queue == 0 {
+        return Err(CliError::Msg("run.queue must be at least 1".into()));
+    }
+    Ok(c)
+}
+
+/// Removes the demo folder when the run ends.
+struct TempDir(std::path::PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+pub fn execute(a: RunArgs) -> Result<(), CliError> {
+    let cfg = effective_config(&a)?;
+    if a.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
+    let _demo;
+    let dataset = match a.dataset.clone() {
+        Some(d) => d,
+        None => {
+            // the built-in sequence: a 20 s stereo + IMU room flight as a measurement stream
+            // (features with 1 px noise; the rendered-image demo comes with the front end)
+            let dir = std::env::temp_dir().join(format!("rootvio-demo-{}", std::process::id()));
+            let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
+            sc.duration_s = Some(20.0);
+            if !a.quiet {
+                eprintln!(
+                    "no --dataset: simulating a 20 s stereo + IMU flight (measurement stream) in {}",
+                    dir.display()
+                );
+            }
+            sim::simulate(&sc, &dir, &|_, _| {}).map_err(CliError::msg)?;
+            _demo = TempDir(dir.clone());
+            dir
+        }
+    };
+    match cfg.run.precision {
+        Precision::F32 => run::<f32>(&a, &dataset, &cfg),
+        Precision::F64 => run::<f64>(&a, &dataset, &cfg),
+    }
+}
+
+/// Loads `--calib`: Basalt JSON by extension, otherwise a Kalibr camchain (with the
+/// `kalibr_imu_chain.yaml` beside it when present).
+pub fn load_calib(path: &Path) -> Result<calib::Rig, CliError> {
+    let json = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    if json {
+        calib::load_basalt_json(path)
+    } else {
+        let imu = path.with_file_name("kalibr_imu_chain.yaml");
+        let imu = (imu.is_file() && imu != path).then_some(imu);
+        calib::load_kalibr(path, imu.as_deref())
+    }
+    .map_err(CliError::msg)
+}
+
+/// The dataset's ground truth: the poses for the ATE and the states for `--init gt`.
+fn ground_truth(info: &DatasetInfo) -> Result<Option<(Trajectory, GroundTruth)>, CliError> {
+    let Some(p) = &info.ground_truth else {
+        return Ok(None);
+    };
+    let traj = match info.format {
+        DataFormat::Kitti => {
+            let times = info.root.join("times.txt");
+            trajectory::read_kitti(p, times.is_file().then_some(times.as_path()))
+        }
+        _ => trajectory::read_euroc(p),
+    }
+    .map_err(CliError::msg)?;
+    let states = match trajectory::read_euroc_states(p) {
+        Ok(s) if info.format != DataFormat::Kitti => s,
+        _ => states_from_poses(&traj),
+    };
+    Ok(Some((traj, GroundTruth::new(states))))
+}
+
+/// Navigation states from poses alone: velocity by central differences, zero biases.
+fn states_from_poses(t: &Trajectory) -> Vec<NavStateRecord> {
+    let p = &t.poses;
+    (0..p.len())
+        .map(|k| {
+            let (a, b) = (k.saturating_sub(1), (k + 1).min(p.len() - 1));
+            let dt = (p[b].t_ns - p[a].t_ns) as f64 * 1e-9;
+            let vel = if dt > 0.0 {
+                (p[b].pose.t - p[a].pose.t) / dt
+            } else {
+                nalgebra::Vector3::zeros()
+            };
+            NavStateRecord {
+                t_ns: p[k].t_ns,
+                pose: p[k].pose,
+                vel,
+                bias_gyro: nalgebra::Vector3::zeros(),
+                bias_accel: nalgebra::Vector3::zeros(),
+            }
+        })
+        .collect()
+}
+
+/// Fault kind names for the report: `DuplicateImuStamp` → `duplicate_imu_stamp`.
+fn snake(s: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if c.is_ascii_uppercase() {
+            if i > 0 {
+                out.push('_');
+            }
+            out.push(c.to_ascii_lowercase());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// The whole run at precision `S`.
+pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(), CliError> {
+    let format = match a.format {
+        Format::Auto => None,
+        Format::Euroc => Some(DataFormat::Euroc),
+        Format::Kitti => Some(DataFormat::Kitti),
+        Format::Mcap => Some(DataFormat::Mcap),
+        Format::Stream => Some(DataFormat::Stream),
+    };
+    let rig = a.calib.as_deref().map(load_calib).transpose()?;
+    let opts = OpenOptions {
+        format,
+        rig,
+        ..OpenOptions::default()
+    };
+    let ds = Dataset::open_with(path, &opts).map_err(CliError::msg)?;
+    let info = ds.info();
+    let Some(rig) = info.rig.clone() else {
+        return Err(CliError::Msg(format!(
+            "{}: the dataset has no calibration; pass one with --calib",
+            path.display()
+        )));
+    };
+    let vo = cfg.run.vo;
+    if !vo && info.imu.is_none() {
+        return Err(CliError::Msg(format!(
+            "{}: the dataset has no IMU; run visual odometry with --vo",
+            path.display()
+        )));
+    }
+    let gt = ground_truth(info)?;
+    let init_gt = match cfg.run.init {
+        InitKind::Auto => gt.is_some(),
+        InitKind::Gt => {
+            if gt.is_none() {
+                return Err(CliError::Msg(format!(
+                    "--init gt: {} has no ground truth (use --init data)",
+                    path.display()
+                )));
+            }
+            true
+        }
+        InitKind::Data => false,
+    };
+    let init = if init_gt {
+        gt.as_ref().map(|(_, g)| g.clone())
+    } else {
+        None
+    };
+    let mut backend: Box<dyn Backend<S>> = match cfg.run.backend {
+        BackendKind::Smoother => Box::new(
+            Smoother::<S>::new(cfg.smoother.clone(), &rig, vo, init).map_err(CliError::msg)?,
+        ),
+        BackendKind::Filter => {
+            if vo {
+                return Err(CliError::Msg(
+                    "--backend filter is visual-inertial only (use --backend smoother for --vo)"
+                        .into(),
+                ));
+            }
+            Box::new(
+                filter::Filter::<S>::new(cfg.filter.clone(), &rig, init).map_err(CliError::msg)?,
+            )
+        }
+    };
+
+    let total = info.frames.count;
+    let show = !a.quiet && std::io::stderr().is_terminal();
+    let mut last_shown = std::time::Instant::now();
+    let mut progress = |p: Progress| {
+        if show && (last_shown.elapsed().as_millis() >= 200 || p.frames_done == total) {
+            last_shown = std::time::Instant::now();
+            eprint!("\rframe {}/{total}", p.frames_done);
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let popts = PipelineOptions {
+        mode: PipelineMode::Threaded {
+            capacity: cfg.run.queue,
+        },
+        vo,
+        time_offset_ns: rig.time_offset_ns,
+    };
+    let mut stream = ds.measurements().map_err(CliError::msg)?;
+    let res = run_pipeline(backend.as_mut(), &mut stream, &popts, &mut progress);
+    if show {
+        eprintln!();
+    }
+    let out = res.map_err(CliError::msg)?;
+
+    let mut faults: BTreeMap<String, u64> = BTreeMap::new();
+    for (k, n) in ds
+        .faults()
+        .counts()
+        .iter()
+        .chain(stream.fault_counts().iter())
+    {
+        *faults.entry(snake(&format!("{k:?}"))).or_default() += n;
+    }
+    if !a.quiet {
+        for w in stream.warnings().iter().take(5) {
+            eprintln!("rootvio: warning: {w}");
+        }
+    }
+    let run_info = RunInfo {
+        dataset: Some(path.display().to_string()),
+        backend: backend.name().to_string(),
+        variant: backend.variant(),
+        precision: S::NAME.to_string(),
+        vo,
+        align: cfg.run.align,
+        faults,
+        config: serde_json::to_value(cfg).map_err(CliError::msg)?,
+    };
+    let report = RunReport::build(
+        run_info,
+        &out,
+        backend.diagnostics(),
+        gt.as_ref().map(|(t, _)| t),
+    );
+    print!("{}", report.summary());
+    if let Some(p) = &a.out_traj {
+        let traj = backend::report::estimates_trajectory(&out.estimates);
+        trajectory::write_tum(p, &traj).map_err(CliError::msg)?;
+        println!("trajectory written to {}", p.display());
+    }
+    if let Some(p) = &a.report {
+        std::fs::write(p, report.to_json() + "\n")
+            .map_err(|e| CliError::Msg(format!("{}: {e}", p.display())))?;
+        println!("report written to {}", p.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct P {
+        #[command(flatten)]
+        a: RunArgs,
+    }
+
+    fn args(v: &[&str]) -> RunArgs {
+        P::try_parse_from(std::iter::once("run").chain(v.iter().copied()))
+            .unwrap()
+            .a
+    }
+
+    #[test]
+    fn flags_override_the_file_and_print_config_reads_back() {
+        let d = tempfile::tempdir().unwrap();
+        let f = d.path().join("c.toml");
+        std::fs::write(
+            &f,
+            "[run]\nprecision = \"f32\"\nalign = \"posyaw\"\n[smoother]\nopt = \"sc\"\nmax_kfs = 5\n",
+        )
+        .unwrap();
+        let fs = f.to_str().unwrap();
+        let c = effective_config(&args(&["--config", fs])).unwrap();
+        assert_eq!(c.run.precision, Precision::F32);
+        assert_eq!(c.run.align, AlignMode::PosYaw);
+        assert_eq!((c.smoother.opt, c.smoother.max_kfs), (OptKind::Sc, 5));
+        let c = effective_config(&args(&[
+            "--config",
+            fs,
+            "--precision",
+            "f64",
+            "--opt",
+            "ns",
+            "--marg",
+            "sc-ldlt",
+            "--threads",
+            "2",
+            "--vo",
+            "--init",
+            "data",
+            "--align",
+            "none",
+        ]))
+        .unwrap();
+        assert_eq!(c.run.precision, Precision::F64);
+        assert_eq!(
+            (c.smoother.opt, c.smoother.marg),
+            (OptKind::Ns, MargKind::ScLdlt)
+        );
+        assert_eq!((c.smoother.threads, c.smoother.max_kfs), (2, 5));
+        assert!(c.run.vo);
+        assert_eq!((c.run.init, c.run.align), (InitKind::Data, AlignMode::None));
+        // what --print-config prints, --config reads back to the same configuration
+        std::fs::write(&f, c.to_toml()).unwrap();
+        assert_eq!(effective_config(&args(&["--config", fs])).unwrap(), c);
+        assert!(
+            P::try_parse_from(["run", "--marg", "qr"]).is_err(),
+            "an unknown --marg is a usage error"
+        );
+        let e = effective_config(&args(&["--threads", "0"])).unwrap_err();
+        assert!(e.to_string().contains("--threads"), "{e}");
+    }
+
+    #[test]
+    fn missing_dataset_is_not_available() {
+        let e = execute(args(&[
+            "--backend",
+            "filter",
+            "--dataset",
+            "/nonexistent/x",
+        ]))
+        .unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/x"), "{e}");
+        let e = execute(args(&["--dataset", "/nonexistent/rootvio"])).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/rootvio"), "{e}");
+    }
+
+    #[test]
+    fn states_from_poses_differentiate() {
+        let poses = (0..3)
+            .map(|k| trajectory::StampedPose {
+                t_ns: k * 500_000_000,
+                pose: geometry::SE3::new(
+                    geometry::SO3::identity(),
+                    nalgebra::Vector3::new(k as f64, 0.0, 0.0),
+                ),
+            })
+            .collect();
+        let s = states_from_poses(&Trajectory::from_poses(poses));
+        assert!(s.iter().all(|r| (r.vel.x - 2.0).abs() < 1e-12));
+        assert_eq!(snake("DuplicateImuStamp"), "duplicate_imu_stamp");
+    }
 }

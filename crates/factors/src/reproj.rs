@@ -11,10 +11,15 @@
 //!
 //! is projected by the target camera (projection is invariant to the positive scale ρ). The
 //! Jacobians w.r.t. `[δp, δφ]` of host and target follow from `X → X + ρδp_h − [R_w_ih q]×δφ_h`
-//! and `R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)`.
+//! and `R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)`; those of the extrinsics (same `[δp, δφ]` convention)
+//! from `q → q + ρδp − [R_i_ch b]×δφ` and `R_i_ctᵀ → R_i_ctᵀ·exp(−δφ)`
+//! ([`reproject_inv_dist_calib`]).
+//!
+//! [`reproject_global`] is the filter's counterpart for a world-frame 3-D point. Both use the
+//! camera's allocation-free fixed-size Jacobian path.
 
 use camera::Camera;
-use geometry::{SE3, Scalar};
+use geometry::{SE3, SO3, Scalar};
 use nalgebra::{Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 
 /// A landmark hosted in a keyframe camera: stereographic bearing and inverse distance (1/m).
@@ -56,13 +61,40 @@ pub struct ReprojInvDist<S: Scalar> {
     pub p_t: Vector3<S>,
 }
 
-/// Reprojects `lm` (hosted in camera `ch` of IMU pose `t_w_ih`) into camera `ct` of IMU pose
-/// `t_w_it`, observed at pixel `z`. `t_i_ch`, `t_i_ct` are the extrinsics. Returns `None` when
-/// the projection is invalid (behind the camera, outside the model's domain). With
-/// `same_frame` the pose Jacobians are returned as exact zeros (host and target columns are
-/// the same slot and cancel analytically).
+/// [`ReprojInvDist`] plus the calibration Jacobians (see [`reproject_inv_dist_calib`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprojInvDistCalib<S: Scalar> {
+    /// Residual, pose and landmark Jacobians, exactly as [`reproject_inv_dist`] returns them.
+    pub base: ReprojInvDist<S>,
+    /// ∂r/∂[δp, δφ] of the host camera's extrinsics `T_i_ch`.
+    pub d_extr_host: SMatrix<S, 2, 6>,
+    /// ∂r/∂[δp, δφ] of the target camera's extrinsics `T_i_ct`.
+    pub d_extr_target: SMatrix<S, 2, 6>,
+    /// ∂r/∂(target intrinsics); the first `cam_t.n_params()` columns are valid, the rest zero.
+    /// The host intrinsics do not enter (the landmark stores a bearing, not a pixel).
+    pub d_intr: SMatrix<S, 2, 8>,
+}
+
+/// Intermediates of one inverse-distance reprojection, shared by the plain and the
+/// calibration variant.
+struct InvDistCore<S: Scalar> {
+    base: ReprojInvDist<S>,
+    /// d uv / d p_t.
+    j_p: Matrix2x3<S>,
+    /// d uv / d intrinsics (padded to 8).
+    j_i: SMatrix<S, 2, 8>,
+    /// `R_ct_i·R_w_itᵀ`.
+    r_ct_w: Matrix3<S>,
+    /// `R_w_ih`.
+    r_wh: Matrix3<S>,
+    /// `R_i_ch·b`, the bearing rotated into the host IMU frame.
+    rb: Vector3<S>,
+    /// `R_w_itᵀ·Y − t_i_ct·ρ`, the point in the target IMU frame (scale ρ).
+    w: Vector3<S>,
+}
+
 #[allow(clippy::too_many_arguments)]
-pub fn reproject_inv_dist<S: Scalar>(
+fn inv_dist_core<S: Scalar>(
     lm: &InvDistLandmark<S>,
     t_w_ih: &SE3<S>,
     t_w_it: &SE3<S>,
@@ -71,11 +103,12 @@ pub fn reproject_inv_dist<S: Scalar>(
     cam_t: &Camera<S>,
     z: &Vector2<S>,
     same_frame: bool,
-) -> Option<ReprojInvDist<S>> {
+) -> Option<InvDistCore<S>> {
     let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
     let rho = lm.inv_dist;
     let r_ich = t_i_ch.r.matrix();
-    let q = r_ich * b + t_i_ch.t * rho;
+    let rb = r_ich * b;
+    let q = rb + t_i_ch.t * rho;
     let r_wh = t_w_ih.r.matrix();
     let rq = r_wh * q;
     let x = rq + t_w_ih.t * rho;
@@ -83,8 +116,9 @@ pub fn reproject_inv_dist<S: Scalar>(
     let r_wt_t = t_w_it.r.matrix().transpose();
     let r_ct_i = t_i_ct.r.matrix().transpose();
     let r_ct_w: Matrix3<S> = r_ct_i * r_wt_t;
+    let w = r_wt_t * y - t_i_ct.t * rho;
     let p_t = r_ct_w * y - r_ct_i * t_i_ct.t * rho;
-    let (uv, j_p, _) = cam_t.project_with_jacobians(&p_t)?;
+    let (uv, j_p, j_i) = cam_t.project_with_jacobians_fixed(&p_t)?;
     let r = uv - z;
     // d p_t / d[a, ρ]
     let dp_da = r_ct_w * r_wh * r_ich * db_da;
@@ -107,17 +141,158 @@ pub fn reproject_inv_dist<S: Scalar>(
             .fixed_view_mut::<2, 3>(0, 3)
             .copy_from(&(jw * geometry::SO3::hat(&y)));
     }
-    let ok = r.iter().all(|v| v.finite())
-        && d_lm.iter().all(|v| v.finite())
-        && d_host.iter().all(|v| v.finite())
-        && d_target.iter().all(|v| v.finite());
-    ok.then_some(ReprojInvDist {
-        r,
-        d_host,
-        d_target,
-        d_lm,
-        p_t,
+    let ok = all_finite(&r) && all_finite(&d_lm) && all_finite(&d_host) && all_finite(&d_target);
+    ok.then_some(InvDistCore {
+        base: ReprojInvDist {
+            r,
+            d_host,
+            d_target,
+            d_lm,
+            p_t,
+        },
+        j_p,
+        j_i,
+        r_ct_w,
+        r_wh,
+        rb,
+        w,
     })
+}
+
+/// Reprojects `lm` (hosted in camera `ch` of IMU pose `t_w_ih`) into camera `ct` of IMU pose
+/// `t_w_it`, observed at pixel `z`. `t_i_ch`, `t_i_ct` are the extrinsics. Returns `None` when
+/// the projection is invalid (behind the camera, outside the model's domain). With
+/// `same_frame` the pose Jacobians are returned as exact zeros (host and target columns are
+/// the same slot and cancel analytically).
+#[allow(clippy::too_many_arguments)]
+pub fn reproject_inv_dist<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    t_w_ih: &SE3<S>,
+    t_w_it: &SE3<S>,
+    t_i_ch: &SE3<S>,
+    t_i_ct: &SE3<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+    same_frame: bool,
+) -> Option<ReprojInvDist<S>> {
+    inv_dist_core(lm, t_w_ih, t_w_it, t_i_ch, t_i_ct, cam_t, z, same_frame).map(|c| c.base)
+}
+
+/// [`reproject_inv_dist`] with the Jacobians w.r.t. the extrinsics of both cameras
+/// (`[δp, δφ]`, `t_i_c ← t_i_c + δp`, `R_i_c ← exp(δφ)·R_i_c`) and the target intrinsics,
+/// for online calibration. The landmark stays fixed in the host *camera* frame, so moving
+/// `T_i_ch` moves the point.
+///
+/// When host and target camera are the same physical camera (observed from two frames),
+/// `d_extr_host` and `d_extr_target` belong to the same parameter and the caller sums them;
+/// if in addition `same_frame`, that sum is zero (the host observation does not constrain its
+/// own extrinsics).
+#[allow(clippy::too_many_arguments)]
+pub fn reproject_inv_dist_calib<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    t_w_ih: &SE3<S>,
+    t_w_it: &SE3<S>,
+    t_i_ch: &SE3<S>,
+    t_i_ct: &SE3<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+    same_frame: bool,
+) -> Option<ReprojInvDistCalib<S>> {
+    let c = inv_dist_core(lm, t_w_ih, t_w_it, t_i_ch, t_i_ct, cam_t, z, same_frame)?;
+    let rho = lm.inv_dist;
+    // host: q → q + ρ·δp − [R_i_ch b]ₓ·δφ, carried to p_t by R_ct_w·R_w_ih
+    let jh: Matrix2x3<S> = c.j_p * c.r_ct_w * c.r_wh;
+    let mut d_extr_host = SMatrix::<S, 2, 6>::zeros();
+    d_extr_host
+        .fixed_view_mut::<2, 3>(0, 0)
+        .copy_from(&(jh * rho));
+    d_extr_host
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(-jh * SO3::hat(&c.rb)));
+    // target: p_t = R_i_ctᵀ·(w' − δp·ρ) with R_i_ctᵀ → R_i_ctᵀ·exp(−δφ)
+    let jt: Matrix2x3<S> = c.j_p * t_i_ct.r.matrix().transpose();
+    let mut d_extr_target = SMatrix::<S, 2, 6>::zeros();
+    d_extr_target
+        .fixed_view_mut::<2, 3>(0, 0)
+        .copy_from(&(-jt * rho));
+    d_extr_target
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(jt * SO3::hat(&c.w)));
+    let ok = all_finite(&d_extr_host) && all_finite(&d_extr_target) && all_finite(&c.j_i);
+    ok.then_some(ReprojInvDistCalib {
+        base: c.base,
+        d_extr_host,
+        d_extr_target,
+        d_intr: c.j_i,
+    })
+}
+
+/// A linearized reprojection of a global 3-D landmark (see [`reproject_global`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprojGlobal<S: Scalar> {
+    /// `π(p_c) − z`, pixels.
+    pub r: Vector2<S>,
+    /// ∂r/∂[δp, δφ] of the IMU pose `T_w_i`.
+    pub d_pose: SMatrix<S, 2, 6>,
+    /// ∂r/∂p_w of the landmark.
+    pub d_point: SMatrix<S, 2, 3>,
+    /// ∂r/∂[δp, δφ] of the extrinsics `T_i_c`.
+    pub d_extr: SMatrix<S, 2, 6>,
+    /// ∂r/∂intrinsics; the first `cam.n_params()` columns are valid, the rest zero.
+    pub d_intr: SMatrix<S, 2, 8>,
+    /// The landmark in the camera frame, `T_i_c⁻¹·T_w_i⁻¹·p_w`, m.
+    pub p_c: Vector3<S>,
+}
+
+/// Reprojects the world point `p_w` into camera `T_i_c` of IMU pose `T_w_i`, observed at `z`
+/// (the MSCKF / SLAM-feature measurement). Allocation-free. With `d = p_w − p_w_i`,
+/// `e = R_w_iᵀd − t_i_c`, `p_c = R_i_cᵀe`:
+/// `∂p_c/∂[δp, δφ]_pose = R_i_cᵀR_w_iᵀ·[−I, [d]ₓ]`, `∂p_c/∂p_w = R_i_cᵀR_w_iᵀ`,
+/// `∂p_c/∂[δp, δφ]_extr = R_i_cᵀ·[−I, [e]ₓ]`. `None` when the projection is invalid.
+pub fn reproject_global<S: Scalar>(
+    p_w: &Vector3<S>,
+    t_w_i: &SE3<S>,
+    t_i_c: &SE3<S>,
+    cam: &Camera<S>,
+    z: &Vector2<S>,
+) -> Option<ReprojGlobal<S>> {
+    let r_wi_t = t_w_i.r.matrix().transpose();
+    let r_ci = t_i_c.r.matrix().transpose();
+    let d = p_w - t_w_i.t;
+    let e = r_wi_t * d - t_i_c.t;
+    let p_c = r_ci * e;
+    let (uv, j_p, d_intr) = cam.project_with_jacobians_fixed(&p_c)?;
+    let r = uv - z;
+    let jc: Matrix2x3<S> = j_p * r_ci;
+    let d_point: Matrix2x3<S> = jc * r_wi_t;
+    let mut d_pose = SMatrix::<S, 2, 6>::zeros();
+    d_pose.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-d_point));
+    d_pose
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(d_point * SO3::hat(&d)));
+    let mut d_extr = SMatrix::<S, 2, 6>::zeros();
+    d_extr.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-jc));
+    d_extr
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(jc * SO3::hat(&e)));
+    let ok = all_finite(&r)
+        && all_finite(&d_pose)
+        && all_finite(&d_point)
+        && all_finite(&d_extr)
+        && all_finite(&d_intr);
+    ok.then_some(ReprojGlobal {
+        r,
+        d_pose,
+        d_point,
+        d_extr,
+        d_intr,
+        p_c,
+    })
+}
+
+#[inline]
+fn all_finite<S: Scalar, const R: usize, const C: usize>(m: &SMatrix<S, R, C>) -> bool {
+    m.iter().all(|v| v.finite())
 }
 
 #[cfg(test)]
@@ -168,11 +343,16 @@ mod tests {
                 .unwrap()
                 .r
         };
-        let base = reproject_inv_dist(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
+        let base =
+            reproject_inv_dist(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
         // the point is the same as transforming p_w directly
         let t_w_c1 = t_w_t * t_i_c1;
         let direct = c.project(&t_w_c1.inverse().act(&p_w.map(S::c))).unwrap() - z;
-        assert!((direct - base.r).norm().f64() < tol * 1e3, "{direct} vs {}", base.r);
+        assert!(
+            (direct - base.r).norm().f64() < tol * 1e3,
+            "{direct} vs {}",
+            base.r
+        );
         let hs = S::c(h);
         let mut worst = 0.0f64;
         for k in 0..6 {
@@ -198,7 +378,11 @@ mod tests {
             let num = (f(&lp, &t_w_h, &t_w_t) - f(&lmn, &t_w_h, &t_w_t)) / (S::c(0.2) * hs);
             worst = worst.max(rel(&num, &base.d_lm.column(k).into_owned()));
         }
-        assert!(worst < tol, "{}: worst relative Jacobian error {worst:e}", S::NAME);
+        assert!(
+            worst < tol,
+            "{}: worst relative Jacobian error {worst:e}",
+            S::NAME
+        );
     }
 
     fn rel<S: Scalar>(a: &Vector2<S>, b: &Vector2<S>) -> f64 {

@@ -15,10 +15,12 @@ mod preint;
 mod state;
 #[cfg(test)]
 mod test_traj;
+mod transition;
 
 pub use bias::BiasResidual;
 pub use preint::{Delta, ImuResidual, Preintegration};
 pub use state::NavState;
+pub use transition::{Matrix15, Transition, transition};
 
 use geometry::Scalar;
 use nalgebra::Vector3;

@@ -156,6 +156,10 @@ impl<S: SqrtScalar> LandmarkBlock<S> {
     pub fn row(&self, i: usize) -> &[S] {
         &self.data[i * self.stride..(i + 1) * self.stride]
     }
+    /// The whole row-major buffer (`n_rows() · stride()` scalars).
+    pub(crate) fn data(&self) -> &[S] {
+        &self.data
+    }
     /// Mutable row `i` (full stride); for filling the block directly.
     pub fn row_mut(&mut self, i: usize) -> &mut [S] {
         &mut self.data[i * self.stride..(i + 1) * self.stride]
@@ -544,29 +548,15 @@ fn householder_qr_rows3<S: SqrtScalar>(a: &mut [S], tau: &mut [S; LM_DIM]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rcs::RcsBlock;
-    use crate::schur::LandmarkSchur;
-    use crate::smoother_testutil::{gauss, random_block, rel, rng};
-    use faer::Mat;
+    use crate::linearization::LandmarkLinearization;
+    use crate::smoother_testutil::{
+        dense_schur, gauss, local_hb, random_block, rel, rng, schur_of,
+    };
     use faer::dyn_stack::MemBuffer;
 
     fn qr<S: SqrtScalar>(b: &mut LandmarkBlock<S>) {
         let mut buf = MemBuffer::new(LandmarkBlock::<S>::qr_scratch(b.n_obs()));
         b.qr_in_place(MemStack::new(&mut buf)).unwrap();
-    }
-
-    fn ns_system<S: SqrtScalar>(b: &LandmarkBlock<S>) -> (Mat<S>, Mat<S>) {
-        let p = b.n_pose_cols();
-        let mut ls = crate::rcs::LocalSystem::default();
-        b.local_system(&mut ls).unwrap();
-        let h = Mat::from_fn(p, p, |i, j| {
-            if j <= i {
-                ls.h[i * ls.ld + j]
-            } else {
-                ls.h[j * ls.ld + i]
-            }
-        });
-        (h, Mat::from_fn(p, 1, |i, _| ls.b[i]))
     }
 
     /// Nullspace projection vs explicit landmark Schur complement: H, b, cost, δl and the model
@@ -580,12 +570,16 @@ mod tests {
             let n = offs.iter().max().unwrap() + 6;
             let blk = random_block::<S>(&mut r, n_obs, &offs, jl_scale);
             let p = blk.n_pose_cols();
-            let (mut hs, mut bs) = (Mat::<S>::zeros(p, p), Mat::<S>::zeros(p, 1));
-            let sc = LandmarkSchur::compute(&blk, S::c(0.0), hs.as_mut(), bs.as_mut()).unwrap();
+            let sc = schur_of(&blk, S::c(0.0));
+            let (hs, bs) = local_hb(&sc, p);
+            // the SC block itself against a dense f64 oracle
+            let (hd, bd) = dense_schur(&blk, 0.0);
+            assert!(rel(hs.as_ref(), hd.as_ref()) < tol, "SC H case {case}");
+            assert!(rel(bs.as_ref(), bd.as_ref()) < tol, "SC b case {case}");
             let cost0 = blk.cost().f64();
             let mut ns = blk.clone();
             qr(&mut ns);
-            let (hn, bn) = ns_system(&ns);
+            let (hn, bn) = local_hb(&ns, p);
             assert!(
                 rel(hn.as_ref(), hs.as_ref()) < tol,
                 "H case {case}: {}",
@@ -601,7 +595,7 @@ mod tests {
             }
             let dx: Vec<S> = (0..n).map(|_| S::c(0.1 * gauss(&mut r))).collect();
             let (dl_ns, dec_ns) = ns.back_substitute(&dx).unwrap();
-            let (dl_sc, dec_sc) = sc.back_substitute(&blk, &dx);
+            let (dl_sc, dec_sc) = sc.back_substitute(&dx).unwrap();
             let e = (dl_ns - dl_sc).norm().f64() / dl_sc.norm().f64();
             assert!(e < tol * 10.0, "δl case {case}: {e}");
             let scale = dec_sc.f64().abs().max(cost0);
@@ -639,18 +633,23 @@ mod tests {
             let blk = random_block::<S>(&mut r, n_obs, &offs, [1.0, 1.0, 0.3]);
             let lambda = S::c(0.5 * (case + 1) as f64);
             let p = blk.n_pose_cols();
-            let (mut hs, mut bs) = (Mat::<S>::zeros(p, p), Mat::<S>::zeros(p, 1));
-            let sc = LandmarkSchur::compute(&blk, lambda, hs.as_mut(), bs.as_mut()).unwrap();
+            let sc = schur_of(&blk, lambda);
+            let (hs, bs) = local_hb(&sc, p);
+            let (hd, _) = dense_schur(&blk, lambda.f64());
+            assert!(
+                rel(hs.as_ref(), hd.as_ref()) < tol,
+                "damped SC H case {case}"
+            );
             let mut ns = blk.clone();
             qr(&mut ns);
             let before = ns.clone();
             ns.damp(lambda).unwrap();
-            let (hn, bn) = ns_system(&ns);
+            let (hn, bn) = local_hb(&ns, p);
             assert!(rel(hn.as_ref(), hs.as_ref()) < tol, "damped H case {case}");
             assert!(rel(bn.as_ref(), bs.as_ref()) < tol, "damped b case {case}");
             let dx: Vec<S> = (0..18).map(|_| S::c(0.1 * gauss(&mut r))).collect();
             let (dl_ns, dec_ns) = ns.back_substitute(&dx).unwrap();
-            let (dl_sc, dec_sc) = sc.back_substitute(&blk, &dx);
+            let (dl_sc, dec_sc) = sc.back_substitute(&dx).unwrap();
             assert!(
                 (dl_ns - dl_sc).norm().f64() < tol * 10.0 * dl_sc.norm().f64(),
                 "damped δl case {case}"

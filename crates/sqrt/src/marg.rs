@@ -9,7 +9,8 @@
 //! to the trailing columns as one compact-WY block (faer's kernel), so the bulk of the work is
 //! GEMM.
 //!
-//! [`marginalize_in_place`] keeps rows `marg_rank..rank` of the kept columns: `J_m = R̃`,
+//! [`flat_qr_marginalize_into`] (allocation-free into a reused [`SqrtPrior`]) and
+//! [`flat_qr_marginalize`] keep rows `marg_rank..rank` of the kept columns: `J_m = R̃`,
 //! `r_m = r̃` with `R̃ᵀR̃ = H̃` and `R̃ᵀr̃ = b̃`, the (pseudo-)Schur complement (seed 001 eqs.
 //! 19, 20, 22–25).
 
@@ -191,33 +192,55 @@ pub fn shift_prior<S: SqrtScalar>(j: MatRef<'_, S>, r: &mut [S], delta: &[S]) {
     }
 }
 
-/// Scratch of [`marginalize_in_place`].
-pub fn marginalize_scratch<S: SqrtScalar>(m: usize, n_plus_r: usize) -> StackReq {
+/// Scratch of [`flat_qr_marginalize`] / [`flat_qr_marginalize_into`] for an `m × (n+1)`
+/// stacked `[J | r]`.
+pub fn flat_qr_marginalize_scratch<S: SqrtScalar>(m: usize, n_plus_r: usize) -> StackReq {
     flat_qr_scratch::<S>(m, n_plus_r)
 }
 
-/// Marginalizes the first `n_marg` columns of the stacked `a = [J | r]` (destroyed): flat QR,
-/// then rows `marg_rank..rank` of the kept columns become the new prior (seed 001 §4.2). Rows
-/// below `rank` only carry a constant cost and are dropped.
-pub fn marginalize_in_place<S: SqrtScalar>(
+/// Marginalizes the first `n_marg` columns of the stacked `a = [J | r]` (destroyed) into
+/// `prior`: flat QR, then rows `marg_rank..rank` of the kept columns become `J_m = R̃`,
+/// `r_m = r̃` (seed 001 §4.2, eqs. 19–20; rank-deficient: eqs. 24–25). Rows below `rank` only
+/// carry a constant cost and are dropped. `prior`'s buffers are resized in place, so nothing
+/// is allocated once they have held a prior of this size (`rank − marg_rank` rows × `n − n_marg`
+/// columns) or larger.
+pub fn flat_qr_marginalize_into<S: SqrtScalar>(
     mut a: MatMut<'_, S>,
     n_marg: usize,
     tol: RankThreshold,
     par: Par,
     stack: &mut MemStack,
-) -> (SqrtPrior<S>, FlatQrInfo) {
+    prior: &mut SqrtPrior<S>,
+) -> FlatQrInfo {
     let info = flat_qr_in_place(a.rb_mut(), n_marg, tol, par, stack);
     let n = a.ncols() - 1;
     let n_marg = n_marg.min(n);
-    let j = a.rb().get(info.marg_rank..info.rank, n_marg..n).to_owned();
-    let r = a
-        .rb()
-        .col(n)
-        .get(info.marg_rank..info.rank)
-        .iter()
-        .copied()
-        .collect();
-    (SqrtPrior { j, r }, info)
+    let (rows, cols) = (info.rank - info.marg_rank, n - n_marg);
+    prior.j.resize_with(rows, cols, |_, _| zero());
+    prior
+        .j
+        .copy_from(a.rb().get(info.marg_rank..info.rank, n_marg..n));
+    prior.r.clear();
+    prior
+        .r
+        .extend(a.rb().col(n).get(info.marg_rank..info.rank).iter().copied());
+    info
+}
+
+/// [`flat_qr_marginalize_into`] into a new prior (allocates; for tests and one-off use).
+pub fn flat_qr_marginalize<S: SqrtScalar>(
+    a: MatMut<'_, S>,
+    n_marg: usize,
+    tol: RankThreshold,
+    par: Par,
+    stack: &mut MemStack,
+) -> (SqrtPrior<S>, FlatQrInfo) {
+    let mut prior = SqrtPrior {
+        j: Mat::zeros(0, 0),
+        r: Vec::new(),
+    };
+    let info = flat_qr_marginalize_into(a, n_marg, tol, par, stack, &mut prior);
+    (prior, info)
 }
 
 #[cfg(test)]
@@ -260,8 +283,8 @@ mod tests {
 
     fn flat_marg<S: SqrtScalar>(a: &DMatrix<f64>, nm: usize) -> (SqrtPrior<S>, FlatQrInfo) {
         let mut m = Mat::<S>::from_fn(a.nrows(), a.ncols(), |i, j| S::c(a[(i, j)]));
-        let mut buf = MemBuffer::new(marginalize_scratch::<S>(a.nrows(), a.ncols()));
-        marginalize_in_place(
+        let mut buf = MemBuffer::new(flat_qr_marginalize_scratch::<S>(a.nrows(), a.ncols()));
+        flat_qr_marginalize(
             m.as_mut(),
             nm,
             RankThreshold::default_for::<S>(),
@@ -332,8 +355,8 @@ mod tests {
         let a = stacked(10, 70, 36, &[(4, 1)], &[]);
         let (p, info) = flat_marg::<f64>(&a, 8);
         let mut t = Mat::<f64>::from_fn(a.ncols(), a.nrows(), |j, i| a[(i, j)]);
-        let mut buf = MemBuffer::new(marginalize_scratch::<f64>(a.nrows(), a.ncols()));
-        let (q, info_q) = marginalize_in_place(
+        let mut buf = MemBuffer::new(flat_qr_marginalize_scratch::<f64>(a.nrows(), a.ncols()));
+        let (q, info_q) = flat_qr_marginalize(
             t.as_mut().transpose_mut(),
             8,
             RankThreshold::default_for::<f64>(),
@@ -487,8 +510,8 @@ mod tests {
                     }
                 }
             }
-            let mut buf = MemBuffer::new(marginalize_scratch::<S>(rows, 3 * w + 1));
-            let (p, _) = marginalize_in_place(
+            let mut buf = MemBuffer::new(flat_qr_marginalize_scratch::<S>(rows, 3 * w + 1));
+            let (p, _) = flat_qr_marginalize(
                 a.as_mut(),
                 3,
                 RankThreshold::default_for::<S>(),

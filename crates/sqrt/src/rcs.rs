@@ -2,21 +2,20 @@
 //! after landmark elimination, LM damping and an LDLT solve.
 //!
 //! [`accumulate`] forms `H = Σ (Q2ᵀJp)ᵀ(Q2ᵀJp)`, `b = Σ (Q2ᵀJp)ᵀQ2ᵀr` over all landmark blocks
-//! with rayon. The reduction is deterministic: the blocks are cut into a fixed number of
+//! (or `Σ H̃`, `Σ b̃` of Schur blocks), sequentially or with rayon (`faer::Par`). The reduction is deterministic: the blocks are cut into a fixed number of
 //! contiguous chunks ([`RCS_CHUNKS`], independent of the thread count), each chunk is summed in
 //! block order into its own accumulator, and the chunks are combined by a fixed pairwise tree.
 //! Results are therefore bit-identical whatever the pool size or timing.
 
 use crate::SqrtScalar;
 use crate::landmark::{BlockState, LM_DIM, LandmarkBlock, POSE_DIM};
-use crate::schur::LandmarkSchur;
 use crate::smoother_error::SmootherError;
 use crate::util::{normal_equations_into, zero};
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::mat::AsMatMut;
 use faer::reborrow::ReborrowMut;
 use faer::{Mat, MatMut, MatRef, Par};
 use nalgebra::DMatrix;
-use rayon::prelude::*;
 
 /// Number of chunks the blocks are cut into (fixed: determinism does not depend on threads).
 pub const RCS_CHUNKS: usize = 4;
@@ -79,31 +78,6 @@ impl<S: SqrtScalar> RcsBlock<S> for LandmarkBlock<S> {
     }
 }
 
-/// Schur-complement view of a linearized landmark block (the `--opt sc` baseline).
-pub struct SchurRcs<'a, S: SqrtScalar> {
-    /// The linearized (not factored) block.
-    pub block: &'a LandmarkBlock<S>,
-    /// Landmark damping λ added to `H_ll`.
-    pub lambda_l: S,
-}
-
-impl<S: SqrtScalar> RcsBlock<S> for SchurRcs<'_, S> {
-    fn pose_offsets(&self) -> &[usize] {
-        self.block.pose_offsets()
-    }
-    fn local_system(&self, out: &mut LocalSystem<S>) -> Result<(), SmootherError> {
-        let p = self.block.n_pose_cols();
-        let (mut h, mut b) = (Mat::<S>::zeros(p, p), Mat::<S>::zeros(p, 1));
-        LandmarkSchur::compute(self.block, self.lambda_l, h.as_mut(), b.as_mut())?;
-        out.ld = p;
-        out.h.clear();
-        out.h.extend((0..p * p).map(|k| h[(k / p, k % p)]));
-        out.b.clear();
-        out.b.extend((0..p).map(|i| b[(i, 0)]));
-        Ok(())
-    }
-}
-
 /// Dense reduced camera system `H δx = −b` over `n` columns.
 #[derive(Clone, Debug)]
 pub struct Rcs<S: SqrtScalar> {
@@ -115,6 +89,8 @@ pub struct Rcs<S: SqrtScalar> {
 
 struct Chunk<S: SqrtScalar> {
     local: LocalSystem<S>,
+    /// first error of this chunk's blocks (reported in chunk order: deterministic)
+    err: Option<SmootherError>,
     /// accumulated H, **upper** triangle (col-major), i.e. the lower triangle row-major
     h: Mat<S>,
     b: Mat<S>,
@@ -200,50 +176,78 @@ fn check_offsets(
     Ok(())
 }
 
-/// Accumulates the RCS of all `blocks` into `out` (replacing it; `n` columns), in parallel on
-/// the current rayon pool with a deterministic reduction order (see the module docs).
+/// Sums one chunk of blocks into its accumulator (zeroed first; sized on first use).
+fn accumulate_chunk<S: SqrtScalar, B: RcsBlock<S>>(ch: &mut Chunk<S>, blocks: &[B], n: usize) {
+    if ch.h.nrows() != n {
+        ch.h = Mat::zeros(n, n);
+        ch.b = Mat::zeros(n, 1);
+    } else {
+        for c in 0..n {
+            ch.h.col_as_slice_mut(c)[..=c].fill(zero());
+        }
+        ch.b.fill(zero());
+    }
+    ch.err = None;
+    for blk in blocks {
+        if let Err(e) = blk.local_system(&mut ch.local) {
+            ch.err = Some(e);
+            return;
+        }
+        scatter_upper(blk.pose_offsets(), &ch.local, &mut ch.h, &mut ch.b);
+    }
+}
+
+/// Accumulates the RCS of all `blocks` into `out` (replacing it; `n` columns).
+///
+/// `par = Par::Seq` runs on the caller thread; `Par::Rayon(t)` runs the [`RCS_CHUNKS`] fixed
+/// chunks as rayon tasks (about `t` at a time) on the current pool. The chunking and the
+/// pairwise combination tree do not depend on `par`, so the result is **bit-identical** for
+/// every `par` (see the module docs). No allocation once `ws` and `out` are warm at this `n`
+/// (with `Par::Seq`; rayon's scheduler may allocate internally).
 pub fn accumulate<S: SqrtScalar, B: RcsBlock<S>>(
     blocks: &[B],
     n: usize,
     ws: &mut RcsWorkspace<S>,
     out: &mut Rcs<S>,
+    par: Par,
 ) -> Result<(), SmootherError> {
     for blk in blocks {
         check_offsets("RCS accumulation", blk.pose_offsets(), POSE_DIM, n)?;
     }
     let k = RCS_CHUNKS.min(blocks.len()).max(1);
-    ws.chunks.truncate(k);
+    // never shrink: a varying block count must not re-allocate the accumulators
     while ws.chunks.len() < k {
         ws.chunks.push(Chunk {
             local: LocalSystem::default(),
+            err: None,
             h: Mat::zeros(0, 0),
             b: Mat::zeros(0, 1),
         });
     }
     let len = blocks.len();
-    let results: Vec<Result<(), SmootherError>> = ws
-        .chunks
-        .par_iter_mut()
-        .enumerate()
-        .map(|(ci, ch)| {
-            if ch.h.nrows() != n {
-                ch.h = Mat::zeros(n, n);
-                ch.b = Mat::zeros(n, 1);
-            } else {
-                for c in 0..n {
-                    ch.h.col_as_slice_mut(c)[..=c].fill(zero());
-                }
-                ch.b.fill(zero());
+    let chunks = &mut ws.chunks[..k];
+    match par {
+        Par::Seq => {
+            for (ci, ch) in chunks.iter_mut().enumerate() {
+                accumulate_chunk(ch, &blocks[ci * len / k..(ci + 1) * len / k], n);
             }
-            for blk in &blocks[ci * len / k..(ci + 1) * len / k] {
-                blk.local_system(&mut ch.local)?;
-                scatter_upper(blk.pose_offsets(), &ch.local, &mut ch.h, &mut ch.b);
-            }
-            Ok(())
-        })
-        .collect();
-    for r in results {
-        r?;
+        }
+        Par::Rayon(t) => {
+            use rayon::prelude::*;
+            let per_task = k.div_ceil(t.get().min(k));
+            chunks
+                .par_iter_mut()
+                .with_min_len(per_task)
+                .enumerate()
+                .for_each(|(ci, ch)| {
+                    accumulate_chunk(ch, &blocks[ci * len / k..(ci + 1) * len / k], n)
+                });
+        }
+    }
+    for ch in chunks.iter_mut() {
+        if let Some(e) = ch.err.take() {
+            return Err(e);
+        }
     }
     // fixed pairwise tree: (0,1),(2,3),… then (0,2),(4,6),… then (0,4),…
     let mut stride = 1;
@@ -323,14 +327,25 @@ impl<S: SqrtScalar> Rcs<S> {
         Ok(())
     }
 
+    /// Scratch of [`add_jr`](Self::add_jr) for rows over `total_cols` columns (the sum of the
+    /// group widths).
+    pub fn add_jr_scratch(total_cols: usize) -> StackReq {
+        StackReq::all_of(&[
+            faer::linalg::temp_mat_scratch::<S>(total_cols, total_cols),
+            faer::linalg::temp_mat_scratch::<S>(total_cols, 1),
+        ])
+    }
+
     /// Adds residual rows `(J, r)` whose columns are the concatenation of the column groups
     /// `(offset, width)` (e.g. an IMU factor over two 15-dim states, or a square-root prior):
-    /// `H += JᵀJ`, `b += Jᵀr` scattered group by group.
+    /// `H += JᵀJ`, `b += Jᵀr` scattered group by group. Scratch:
+    /// [`add_jr_scratch`](Self::add_jr_scratch); allocates nothing.
     pub fn add_jr(
         &mut self,
         groups: &[(usize, usize)],
         j: MatRef<'_, S>,
         r: MatRef<'_, S>,
+        stack: &mut MemStack,
     ) -> Result<(), SmootherError> {
         let total: usize = groups.iter().map(|g| g.1).sum();
         if total != j.ncols() {
@@ -350,9 +365,11 @@ impl<S: SqrtScalar> Rcs<S> {
         for g in groups {
             check_offsets("Rcs::add_jr", &[g.0], g.1, self.n())?;
         }
-        let mut lh = Mat::<S>::zeros(total, total);
-        let mut lb = Mat::<S>::zeros(total, 1);
-        normal_equations_into(lh.as_mut(), lb.as_mut(), j, r, Par::Seq);
+        let (mut lh, stack) = faer::linalg::temp_mat_zeroed::<S, _, _>(total, total, stack);
+        let mut lh = lh.as_mat_mut();
+        let (mut lb, _) = faer::linalg::temp_mat_zeroed::<S, _, _>(total, 1, stack);
+        let mut lb = lb.as_mat_mut();
+        normal_equations_into(lh.rb_mut(), lb.rb_mut(), j, r, Par::Seq);
         let mut la = 0;
         for &(oa, wa) in groups {
             for i in 0..wa {
@@ -546,7 +563,7 @@ pub fn symmetrize_lower<S: SqrtScalar>(mut h: MatMut<'_, S>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::smoother_testutil::{gauss, random_block, rel, rng};
+    use crate::smoother_testutil::{gauss, random_block, rel, rng, schur_of};
     use faer::dyn_stack::MemBuffer;
     use nalgebra::DVector;
 
@@ -585,7 +602,7 @@ mod tests {
         let mut blocks = lin.clone();
         factor_all(&mut blocks);
         let mut sys = Rcs::zeros(n);
-        accumulate(&blocks, n, &mut RcsWorkspace::default(), &mut sys).unwrap();
+        accumulate(&blocks, n, &mut RcsWorkspace::default(), &mut sys, Par::Seq).unwrap();
         // gauge-fixing prior rows on pose 0, and an "IMU-like" factor between poses 3 and 1
         let mut r = rng(12);
         let jp = Mat::<S>::from_fn(6, 6, |i, j| {
@@ -594,8 +611,11 @@ mod tests {
         let rp = Mat::<S>::from_fn(6, 1, |_, _| S::c(gauss(&mut r)));
         let ji = Mat::<S>::from_fn(9, 12, |_, _| S::c(gauss(&mut r)));
         let ri = Mat::<S>::from_fn(9, 1, |_, _| S::c(gauss(&mut r)));
-        sys.add_jr(&[(0, 6)], jp.as_ref(), rp.as_ref()).unwrap();
-        sys.add_jr(&[(18, 6), (6, 6)], ji.as_ref(), ri.as_ref())
+        let mut buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(12));
+        let stack = MemStack::new(&mut buf);
+        sys.add_jr(&[(0, 6)], jp.as_ref(), rp.as_ref(), stack)
+            .unwrap();
+        sys.add_jr(&[(18, 6), (6, 6)], ji.as_ref(), ri.as_ref(), stack)
             .unwrap();
         let mut dx = vec![S::c(0.0); n];
         solve_damped_with(
@@ -683,29 +703,30 @@ mod tests {
         let mut ns = lin.clone();
         factor_all(&mut ns);
         let (mut a, mut b) = (Rcs::zeros(36), Rcs::zeros(36));
-        accumulate(&ns, 36, &mut RcsWorkspace::default(), &mut a).unwrap();
-        let sc: Vec<SchurRcs<'_, f64>> = lin
-            .iter()
-            .map(|block| SchurRcs {
-                block,
-                lambda_l: 0.0,
-            })
-            .collect();
-        accumulate(&sc, 36, &mut RcsWorkspace::default(), &mut b).unwrap();
+        accumulate(&ns, 36, &mut RcsWorkspace::default(), &mut a, Par::Seq).unwrap();
+        let sc: Vec<_> = lin.iter().map(|blk| schur_of(blk, 0.0)).collect();
+        accumulate(&sc, 36, &mut RcsWorkspace::default(), &mut b, Par::Seq).unwrap();
         symmetrize_lower(a.h.as_mut());
         symmetrize_lower(b.h.as_mut());
         assert!(rel(a.h.as_ref(), b.h.as_ref()) < 1e-10);
         assert!(rel(a.b.as_ref(), b.b.as_ref()) < 1e-10);
         // a linearized block in the nullspace accumulation is a usage error, not a panic
-        assert!(accumulate(&lin, 36, &mut RcsWorkspace::default(), &mut a).is_err());
-        assert!(accumulate(&ns, 30, &mut RcsWorkspace::default(), &mut a).is_err());
+        let mut ws = RcsWorkspace::default();
+        assert!(accumulate(&lin, 36, &mut ws, &mut a, Par::Seq).is_err());
+        assert!(accumulate(&lin, 36, &mut ws, &mut a, Par::rayon(2)).is_err());
+        assert!(accumulate(&ns, 30, &mut ws, &mut a, Par::Seq).is_err());
+        // the workspace is still usable after an error
+        accumulate(&ns, 36, &mut ws, &mut b, Par::rayon(2)).unwrap();
     }
 
-    /// Same blocks, rayon pools of 1, 2 and 3 threads: bit-identical H and b.
+    /// Same blocks: `Par::Seq` and `Par::Rayon(t)` on rayon pools of 1, 2 and 3 threads give
+    /// bit-identical H and b (warm workspaces too).
     fn deterministic<S: SqrtScalar>() {
         let mut blocks = problem::<S>(31, 8, 101);
         factor_all(&mut blocks);
-        let run = |threads: usize| {
+        let mut a = Rcs::zeros(48);
+        accumulate(&blocks, 48, &mut RcsWorkspace::default(), &mut a, Par::Seq).unwrap();
+        let run = |threads: usize, par: Par| {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
@@ -713,15 +734,20 @@ mod tests {
             pool.install(|| {
                 let mut sys = Rcs::zeros(48);
                 let mut ws = RcsWorkspace::default();
-                accumulate(&blocks, 48, &mut ws, &mut sys).unwrap();
+                accumulate(&blocks, 48, &mut ws, &mut sys, par).unwrap();
                 // second run on the warm workspace must agree too
-                accumulate(&blocks, 48, &mut ws, &mut sys).unwrap();
+                accumulate(&blocks, 48, &mut ws, &mut sys, par).unwrap();
                 sys
             })
         };
-        let a = run(1);
-        for t in [2, 3] {
-            let b = run(t);
+        for (t, par) in [
+            (1, Par::Seq),
+            (1, Par::rayon(1)),
+            (2, Par::rayon(2)),
+            (3, Par::rayon(3)),
+            (3, Par::rayon(8)),
+        ] {
+            let b = run(t, par);
             for c in 0..48 {
                 for r in c..48 {
                     assert_eq!(a.h[(r, c)].f64().to_bits(), b.h[(r, c)].f64().to_bits());

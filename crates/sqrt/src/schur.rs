@@ -1,153 +1,20 @@
 //! Schur-complement baselines (seed 001 §3.2.2) next to the square-root kernels.
 //!
-//! - [`LandmarkSchur`]: per-landmark Schur complement on the Hessian (Basalt's `ABS_SC`), the
-//!   `--opt sc` ablation and the oracle of the nullspace-projection tests.
+//! - The per-landmark Schur complement (Basalt's `ABS_SC`, `--opt sc`) is
+//!   [`crate::linearization::SchurBlock`], behind the same seam as the nullspace block.
 //! - [`hessian_from_stacked`], [`schur_marginalize`]: marginalization on the Hessian with the
 //!   Moore–Penrose pseudo-inverse of `H_μμ` from its eigen decomposition (eqs. 22–23).
 //! - [`ldlt_sqrt`]: pivoted LDLT square root `J = √D·Lᵀ·P` of a PSD Hessian (Basalt's `SqToSqrt`).
 //! - [`HessianPrior`]: Hessian-only prior storage `(H_m, b_m)` (eq. 3) with its shift (eq. 6).
 
 use crate::SqrtScalar;
-use crate::landmark::{BlockState, LM_DIM, LandmarkBlock, POSE_DIM};
 use crate::marg::SqrtPrior;
-use crate::smoother_error::SmootherError;
 use crate::util::{abs, normal_equations_into, sqrt, zero};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::mat::AsMatMut;
 use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
-use nalgebra::{Matrix3, Vector3};
-
-/// What a per-landmark Schur complement keeps for back-substitution.
-#[derive(Clone, Debug)]
-pub struct LandmarkSchur<S: SqrtScalar> {
-    /// `(JlᵀJl + λI)⁻¹`.
-    pub h_ll_inv: Matrix3<S>,
-    /// `b_l = Jlᵀr`.
-    pub b_l: Vector3<S>,
-    /// `H_lp = JlᵀJp` (3 × 6k, row-major 3 rows).
-    pub h_lp: Vec<S>,
-}
-
-impl<S: SqrtScalar> LandmarkSchur<S> {
-    /// Per-landmark Schur complement of the **linearized** (not factored) block with landmark
-    /// damping `lambda_l`: writes the full `H̃ = JpᵀJp − H_pl H_ll⁻¹ H_lp` (6k × 6k) into `h` and
-    /// `b̃ = Jpᵀr − H_pl H_ll⁻¹ b_l` into `b` (seed 001 eqs. 14–15, applied to one landmark).
-    pub fn compute(
-        block: &LandmarkBlock<S>,
-        lambda_l: S,
-        mut h: MatMut<'_, S>,
-        mut b: MatMut<'_, S>,
-    ) -> Result<Self, SmootherError> {
-        if block.state() != BlockState::Linearized {
-            return Err(SmootherError::WrongState {
-                op: "LandmarkSchur::compute",
-                needed: "Linearized",
-                actual: "factored",
-            });
-        }
-        let p = block.n_pose_cols();
-        let jp = block.jp();
-        let (jl, r) = block.jl_r();
-        // H_pp, b_p
-        normal_equations_into(h.rb_mut(), b.rb_mut(), jp, r, Par::Seq);
-        let mut h_ll = Matrix3::<S>::zeros();
-        let mut b_l = Vector3::<S>::zeros();
-        for i in 0..jl.nrows() {
-            for a in 0..LM_DIM {
-                b_l[a] += jl[(i, a)] * r[(i, 0)];
-                for c in 0..LM_DIM {
-                    h_ll[(a, c)] += jl[(i, a)] * jl[(i, c)];
-                }
-            }
-        }
-        for a in 0..LM_DIM {
-            h_ll[(a, a)] += lambda_l;
-        }
-        let h_ll_inv = h_ll.try_inverse().ok_or(SmootherError::SingularLandmark {
-            index: 0,
-            value: h_ll.determinant().f64(),
-        })?;
-        let mut h_lp = vec![zero::<S>(); LM_DIM * p];
-        for i in 0..jl.nrows() {
-            for a in 0..LM_DIM {
-                let l = jl[(i, a)];
-                for c in 0..p {
-                    h_lp[a * p + c] += l * jp[(i, c)];
-                }
-            }
-        }
-        // W = H_ll⁻¹ H_lp; H̃ -= H_lpᵀ W; b̃ -= H_lpᵀ H_ll⁻¹ b_l
-        let mut w = vec![zero::<S>(); LM_DIM * p];
-        for a in 0..LM_DIM {
-            for c in 0..p {
-                let mut s = zero::<S>();
-                for k in 0..LM_DIM {
-                    s += h_ll_inv[(a, k)] * h_lp[k * p + c];
-                }
-                w[a * p + c] = s;
-            }
-        }
-        let hb = h_ll_inv * b_l;
-        for i in 0..p {
-            let mut s = zero::<S>();
-            for a in 0..LM_DIM {
-                s += h_lp[a * p + i] * hb[a];
-            }
-            b[(i, 0)] -= s;
-            for j in 0..=i {
-                let mut s = zero::<S>();
-                for a in 0..LM_DIM {
-                    s += h_lp[a * p + i] * w[a * p + j];
-                }
-                h[(i, j)] -= s;
-            }
-        }
-        for i in 0..p {
-            for j in i + 1..p {
-                h[(i, j)] = h[(j, i)];
-            }
-        }
-        Ok(Self {
-            h_ll_inv,
-            b_l,
-            h_lp,
-        })
-    }
-
-    /// SC back-substitution `δl = −H_ll⁻¹(b_l + H_lp δx)` for the global pose increment `dx`,
-    /// and the block's model cost decrease `−(Jδ)ᵀ(r + ½Jδ)` evaluated on the block's rows.
-    pub fn back_substitute(&self, block: &LandmarkBlock<S>, dx: &[S]) -> (Vector3<S>, S) {
-        let p = block.n_pose_cols();
-        let offs = block.pose_offsets();
-        let gather = |row: &[S]| {
-            let mut s = zero::<S>();
-            for (k, &o) in offs.iter().enumerate() {
-                for c in 0..POSE_DIM {
-                    s += row[POSE_DIM * k + c] * dx[o + c];
-                }
-            }
-            s
-        };
-        let mut rhs = self.b_l;
-        for a in 0..LM_DIM {
-            rhs[a] += gather(&self.h_lp[a * p..(a + 1) * p]);
-        }
-        let dl = -(self.h_ll_inv * rhs);
-        let (jl, rc) = (block.jl_col(), block.r_col());
-        let mut dec = zero::<S>();
-        for i in 0..2 * block.n_obs() {
-            let row = block.row(i);
-            let mut q = gather(row);
-            for c in 0..LM_DIM {
-                q += row[jl + c] * dl[c];
-            }
-            dec -= q * (row[rc] + S::c(0.5) * q);
-        }
-        (dl, dec)
-    }
-}
 
 /// `H = JᵀJ` (full symmetric) and `b = Jᵀr` of a stacked `a = [J | r]`.
 pub fn hessian_from_stacked<S: SqrtScalar>(

@@ -1,0 +1,559 @@
+//! The pipeline between a time-ordered measurement stream and a [`Backend`]: feeds IMU samples,
+//! holds each feature frame back until an IMU sample at or after its time has been fed (the
+//! [`Backend`] contract), times every [`Backend::add_frame`] call and collects the estimates.
+//!
+//! Two modes with identical results: [`PipelineMode::Threaded`] reads the stream on its own
+//! thread through a bounded channel (memory flat in the sequence length) and
+//! [`PipelineMode::SingleThread`] reads it inline (deterministic, for tests).
+
+use crate::{Backend, BackendError, Estimate};
+use geometry::Scalar;
+use measurement::{FeatureFrame, Measurement};
+use std::collections::VecDeque;
+use std::fmt::Display;
+use std::time::Instant;
+
+/// How the stream is read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PipelineMode {
+    /// The reader runs on its own thread; at most `capacity` items wait in the channel.
+    Threaded {
+        /// Channel capacity (items), at least 1.
+        capacity: usize,
+    },
+    /// Everything on the calling thread, in order.
+    SingleThread,
+}
+
+impl Default for PipelineMode {
+    fn default() -> Self {
+        PipelineMode::Threaded { capacity: 256 }
+    }
+}
+
+/// Pipeline options.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PipelineOptions {
+    /// Threaded or single-thread.
+    pub mode: PipelineMode,
+    /// Visual odometry: frames are not held for IMU coverage and IMU samples are not fed.
+    pub vo: bool,
+    /// Camera-IMU clock offset, ns (`t_imu = t_cam + time_offset_ns`): a frame at camera time
+    /// `t` waits for an IMU sample at or after `t + time_offset_ns`.
+    pub time_offset_ns: i64,
+}
+
+/// Progress, given to the callback after every frame handed to the back end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
+    /// Frames handed to [`Backend::add_frame`] so far (skipped ones included).
+    pub frames_done: usize,
+    /// Time of the last such frame, ns.
+    pub t_ns: i64,
+}
+
+/// Why a run stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PipelineError {
+    /// The reader failed on an item; the message comes from the reader (file and line).
+    #[error("{msg} (measurement {index} of the stream)")]
+    Reader {
+        /// 0-based index of the failing item in the stream.
+        index: u64,
+        /// The reader's message.
+        msg: String,
+    },
+    /// The stream holds raw images, which need the front end.
+    #[error(
+        "the dataset yields camera images (first at t = {t_ns} ns); image datasets need the \
+         feature-tracking front end, which is not available yet: use a measurement stream \
+         (`--format stream`, e.g. from `rootvio simulate --format stream`)"
+    )]
+    Images {
+        /// Time of the first image frame, ns.
+        t_ns: i64,
+    },
+    /// The back end cannot go on.
+    #[error("{source} (at t = {t_ns} ns)")]
+    Backend {
+        /// Time of the item the back end failed on, ns.
+        t_ns: i64,
+        /// The back end's error.
+        source: BackendError,
+    },
+    /// The reader thread ended without saying why (it panicked).
+    #[error("the measurement reader thread stopped unexpectedly")]
+    ReaderThread,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PipelineOutput<S: Scalar> {
+    /// Estimates in frame order (frames before initialization have none).
+    pub estimates: Vec<Estimate<S>>,
+    /// Wall time of each [`Backend::add_frame`] call that succeeded, ms, in frame order.
+    pub frame_ms: Vec<f64>,
+    /// Frames handed to the back end (including those it rejected).
+    pub frames: usize,
+    /// IMU samples fed.
+    pub imu_samples: u64,
+    /// Items the back end rejected with [`BackendError::BadInput`] (frames and IMU samples).
+    pub bad_input: u64,
+    /// The first few rejections, one line each.
+    pub bad_input_first: Vec<String>,
+    /// Wall time of the whole run, s.
+    pub wall_s: f64,
+    /// First and last measurement time of the stream, ns.
+    pub span_ns: Option<(i64, i64)>,
+}
+
+impl<S: Scalar> PipelineOutput<S> {
+    fn new() -> Self {
+        Self {
+            estimates: Vec::new(),
+            frame_ms: Vec::new(),
+            frames: 0,
+            imu_samples: 0,
+            bad_input: 0,
+            bad_input_first: Vec::new(),
+            wall_s: 0.0,
+            span_ns: None,
+        }
+    }
+
+    /// Duration of the processed data (first to last measurement), s.
+    pub fn data_s(&self) -> f64 {
+        self.span_ns
+            .map(|(a, b)| (b - a) as f64 * 1e-9)
+            .unwrap_or(0.0)
+    }
+}
+
+/// Rejections kept in full in [`PipelineOutput::bad_input_first`].
+pub const BAD_INPUT_KEEP: usize = 20;
+
+/// The consumer side: everything after the reader.
+struct Feeder<'a, S: Scalar, B: Backend<S> + ?Sized> {
+    backend: &'a mut B,
+    opts: PipelineOptions,
+    pending: VecDeque<FeatureFrame>,
+    out: PipelineOutput<S>,
+    progress: &'a mut dyn FnMut(Progress),
+}
+
+impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
+    fn reject(&mut self, what: String) {
+        self.out.bad_input += 1;
+        if self.out.bad_input_first.len() < BAD_INPUT_KEEP {
+            self.out.bad_input_first.push(what);
+        }
+    }
+
+    fn push(&mut self, m: Measurement) -> Result<(), PipelineError> {
+        let t = m.t_ns();
+        self.out.span_ns = Some(match self.out.span_ns {
+            None => (t, t),
+            Some((a, b)) => (a.min(t), b.max(t)),
+        });
+        match m {
+            Measurement::Images(f) => Err(PipelineError::Images { t_ns: f.t_ns }),
+            Measurement::Features(f) => {
+                self.pending.push_back(f);
+                if self.opts.vo {
+                    self.release(i64::MAX)?;
+                }
+                Ok(())
+            }
+            Measurement::Imu(s) => {
+                if self.opts.vo {
+                    return Ok(());
+                }
+                match self.backend.add_imu(&s) {
+                    Ok(()) => self.out.imu_samples += 1,
+                    Err(BackendError::BadInput(msg)) => {
+                        self.reject(format!("IMU sample at t = {} ns: {msg}", s.t_ns))
+                    }
+                    Err(e) => {
+                        return Err(PipelineError::Backend {
+                            t_ns: s.t_ns,
+                            source: e,
+                        });
+                    }
+                }
+                self.release(s.t_ns)
+            }
+        }
+    }
+
+    /// Hands every pending frame whose IMU time is at or before `t_imu` to the back end.
+    fn release(&mut self, t_imu: i64) -> Result<(), PipelineError> {
+        while let Some(f) = self.pending.front() {
+            if t_imu != i64::MAX && f.t_ns.saturating_add(self.opts.time_offset_ns) > t_imu {
+                break;
+            }
+            let f = self.pending.pop_front().expect("front exists");
+            self.frame(&f)?;
+        }
+        Ok(())
+    }
+
+    fn frame(&mut self, f: &FeatureFrame) -> Result<(), PipelineError> {
+        let t0 = Instant::now();
+        let r = self.backend.add_frame(f);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        self.out.frames += 1;
+        match r {
+            Ok(e) => {
+                self.out.frame_ms.push(ms);
+                self.out.estimates.extend(e);
+            }
+            Err(BackendError::BadInput(msg)) => {
+                self.reject(format!("frame at t = {} ns: {msg}", f.t_ns))
+            }
+            Err(e) => {
+                return Err(PipelineError::Backend {
+                    t_ns: f.t_ns,
+                    source: e,
+                });
+            }
+        }
+        (self.progress)(Progress {
+            frames_done: self.out.frames,
+            t_ns: f.t_ns,
+        });
+        Ok(())
+    }
+
+    /// End of stream: the frames still waiting for IMU go to the back end as they are.
+    fn finish(mut self, start: Instant) -> Result<PipelineOutput<S>, PipelineError> {
+        self.release(i64::MAX)?;
+        self.out.wall_s = start.elapsed().as_secs_f64();
+        Ok(self.out)
+    }
+}
+
+/// Runs `backend` over `stream` (time-ordered), see the module docs. `progress` is called after
+/// every frame. Reader errors stop the run ([`PipelineError::Reader`] with the reader's message);
+/// [`BackendError::BadInput`] is counted and the item skipped; [`BackendError::Fatal`] stops.
+///
+/// Pass `&mut iter` to keep the iterator (e.g. to read its fault counts afterwards).
+pub fn run_pipeline<S, B, I, E>(
+    backend: &mut B,
+    stream: I,
+    opts: &PipelineOptions,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<PipelineOutput<S>, PipelineError>
+where
+    S: Scalar,
+    B: Backend<S> + ?Sized,
+    I: Iterator<Item = Result<Measurement, E>> + Send,
+    E: Display,
+{
+    let start = Instant::now();
+    let mut feeder = Feeder {
+        backend,
+        opts: *opts,
+        pending: VecDeque::new(),
+        out: PipelineOutput::new(),
+        progress,
+    };
+    match opts.mode {
+        PipelineMode::SingleThread => {
+            for (index, item) in stream.enumerate() {
+                match item {
+                    Ok(m) => feeder.push(m)?,
+                    Err(e) => {
+                        return Err(PipelineError::Reader {
+                            index: index as u64,
+                            msg: e.to_string(),
+                        });
+                    }
+                }
+            }
+            feeder.finish(start)
+        }
+        PipelineMode::Threaded { capacity } => {
+            let (tx, rx) =
+                crossbeam_channel::bounded::<Result<Measurement, String>>(capacity.max(1));
+            std::thread::scope(|scope| {
+                let reader = scope.spawn(move || {
+                    for item in stream {
+                        let item = item.map_err(|e| e.to_string());
+                        let stop = item.is_err();
+                        // the consumer hung up (it stopped on an error): stop reading
+                        if tx.send(item).is_err() || stop {
+                            break;
+                        }
+                    }
+                });
+                let consumed = (|| {
+                    for (index, item) in rx.iter().enumerate() {
+                        match item {
+                            Ok(m) => feeder.push(m)?,
+                            Err(msg) => {
+                                return Err(PipelineError::Reader {
+                                    index: index as u64,
+                                    msg,
+                                });
+                            }
+                        }
+                    }
+                    Ok(())
+                })();
+                drop(rx);
+                let joined = reader.join();
+                consumed?;
+                joined.map_err(|_| PipelineError::ReaderThread)?;
+                feeder.finish(start)
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Diagnostics;
+    use imu::NavState;
+    use measurement::{FeatureObs, ImuSample};
+    use nalgebra::Vector3;
+
+    /// Records what it was given; an estimate per frame with the last IMU time in `vel_w.x`.
+    struct Fake {
+        last_imu: Option<i64>,
+        log: Vec<String>,
+        diag: Diagnostics,
+        bad_at: Option<i64>,
+        fatal_at: Option<i64>,
+    }
+
+    impl Fake {
+        fn new() -> Self {
+            Self {
+                last_imu: None,
+                log: Vec::new(),
+                diag: Diagnostics::default(),
+                bad_at: None,
+                fatal_at: None,
+            }
+        }
+    }
+
+    impl Backend<f64> for Fake {
+        fn name(&self) -> &'static str {
+            "fake"
+        }
+        fn variant(&self) -> String {
+            "test".into()
+        }
+        fn add_imu(&mut self, s: &ImuSample) -> Result<(), BackendError> {
+            self.last_imu = Some(s.t_ns);
+            self.log.push(format!("imu {}", s.t_ns));
+            Ok(())
+        }
+        fn add_frame(&mut self, f: &FeatureFrame) -> Result<Option<Estimate<f64>>, BackendError> {
+            self.log
+                .push(format!("frame {} (imu {:?})", f.t_ns, self.last_imu));
+            if self.bad_at == Some(f.t_ns) {
+                return Err(BackendError::BadInput("bad".into()));
+            }
+            if self.fatal_at == Some(f.t_ns) {
+                return Err(BackendError::Fatal("boom".into()));
+            }
+            let mut state = NavState::identity(f.t_ns);
+            state.vel_w = Vector3::new(self.last_imu.unwrap_or(-1) as f64, 0.0, 0.0);
+            state.t_w_i.t = Vector3::new(f.t_ns as f64 * 1e-9, 0.0, 0.0);
+            Ok(Some(Estimate {
+                t_ns: f.t_ns,
+                state,
+                pose_cov: None,
+            }))
+        }
+        fn diagnostics(&self) -> &Diagnostics {
+            &self.diag
+        }
+    }
+
+    fn imu(t: i64) -> Measurement {
+        Measurement::Imu(ImuSample {
+            t_ns: t,
+            gyro: Vector3::zeros(),
+            accel: Vector3::new(0.0, 0.0, 9.81),
+        })
+    }
+
+    fn frame(t: i64) -> Measurement {
+        Measurement::Features(FeatureFrame {
+            t_ns: t,
+            cams: vec![vec![FeatureObs {
+                id: 1,
+                uv: [1.0, 2.0],
+            }]],
+        })
+    }
+
+    /// IMU at 0, 10, 20, …; frames at 5, 25, 30 (30 coincides with an IMU sample that comes
+    /// after it in the stream), 100 (after the last IMU sample).
+    fn stream() -> Vec<Measurement> {
+        let mut v = Vec::new();
+        for k in 0..=9 {
+            let t = 10 * k;
+            if t == 10 {
+                v.push(frame(5));
+            }
+            if t == 30 {
+                v.push(frame(25));
+                v.push(frame(30));
+            }
+            v.push(imu(t));
+        }
+        v.push(frame(100));
+        v
+    }
+
+    fn ok(v: Vec<Measurement>) -> impl Iterator<Item = Result<Measurement, String>> + Send {
+        v.into_iter().map(Ok)
+    }
+
+    const SINGLE: PipelineOptions = PipelineOptions {
+        mode: PipelineMode::SingleThread,
+        vo: false,
+        time_offset_ns: 0,
+    };
+
+    #[test]
+    fn frames_wait_until_imu_covers_them() {
+        let mut b = Fake::new();
+        let mut seen = Vec::new();
+        let out = run_pipeline(&mut b, ok(stream()), &SINGLE, &mut |p| {
+            seen.push(p.frames_done)
+        })
+        .unwrap();
+        let frames: Vec<&String> = b.log.iter().filter(|l| l.starts_with("frame")).collect();
+        assert_eq!(
+            frames,
+            [
+                "frame 5 (imu Some(10))",
+                "frame 25 (imu Some(30))",
+                "frame 30 (imu Some(30))",
+                "frame 100 (imu Some(90))",
+            ]
+        );
+        assert_eq!(seen, [1, 2, 3, 4]);
+        assert_eq!((out.frames, out.imu_samples, out.bad_input), (4, 10, 0));
+        assert_eq!(out.estimates.len(), 4);
+        assert_eq!(out.frame_ms.len(), 4);
+        assert_eq!(out.span_ns, Some((0, 100)));
+        assert!((out.data_s() - 1e-7).abs() < 1e-15);
+
+        // a time offset moves the release point: frame 5 + 10 waits for IMU 20
+        let mut b = Fake::new();
+        let opts = PipelineOptions {
+            time_offset_ns: 10,
+            ..SINGLE
+        };
+        run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap();
+        assert!(
+            b.log.contains(&"frame 5 (imu Some(20))".to_string()),
+            "{:?}",
+            b.log
+        );
+
+        // VO: frames go at once, IMU is not fed
+        let mut b = Fake::new();
+        let opts = PipelineOptions { vo: true, ..SINGLE };
+        let out = run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap();
+        assert_eq!(out.imu_samples, 0);
+        assert!(
+            b.log.iter().all(|l| l.ends_with("(imu None)")),
+            "{:?}",
+            b.log
+        );
+    }
+
+    #[test]
+    fn threaded_and_single_thread_agree() {
+        let long: Vec<Measurement> = (0..2000)
+            .flat_map(|k| {
+                let t = 1_000_000 * k;
+                if k % 10 == 3 {
+                    vec![frame(t), imu(t)]
+                } else {
+                    vec![imu(t)]
+                }
+            })
+            .collect();
+        let mut a = Fake::new();
+        let ra = run_pipeline(&mut a, ok(long.clone()), &SINGLE, &mut |_| {}).unwrap();
+        for capacity in [1, 4, 1000] {
+            let mut b = Fake::new();
+            let opts = PipelineOptions {
+                mode: PipelineMode::Threaded { capacity },
+                ..SINGLE
+            };
+            let rb = run_pipeline(&mut b, ok(long.clone()), &opts, &mut |_| {}).unwrap();
+            assert_eq!(ra.estimates, rb.estimates);
+            assert_eq!(a.log, b.log);
+            assert_eq!((ra.frames, ra.imu_samples), (rb.frames, rb.imu_samples));
+        }
+        assert_eq!(ra.estimates.len(), 200);
+    }
+
+    #[test]
+    fn reader_errors_stop_the_run_with_the_readers_message() {
+        for mode in [
+            PipelineMode::SingleThread,
+            PipelineMode::Threaded { capacity: 2 },
+        ] {
+            let items: Vec<Result<Measurement, String>> = vec![
+                Ok(imu(0)),
+                Ok(frame(5)),
+                Ok(imu(10)),
+                Err("imu0/data.csv:4: expected 7 columns".into()),
+                Ok(imu(20)),
+            ];
+            let mut b = Fake::new();
+            let opts = PipelineOptions { mode, ..SINGLE };
+            let e = run_pipeline(&mut b, items.into_iter(), &opts, &mut |_| {}).unwrap_err();
+            assert_eq!(
+                e,
+                PipelineError::Reader {
+                    index: 3,
+                    msg: "imu0/data.csv:4: expected 7 columns".into()
+                }
+            );
+            assert!(e.to_string().starts_with("imu0/data.csv:4: "), "{e}");
+            assert!(!b.log.contains(&"imu 20".to_string()));
+        }
+    }
+
+    #[test]
+    fn images_are_a_clear_error_and_backend_errors_are_handled() {
+        for mode in [
+            PipelineMode::SingleThread,
+            PipelineMode::Threaded { capacity: 2 },
+        ] {
+            let opts = PipelineOptions { mode, ..SINGLE };
+            let img = Measurement::Images(measurement::ImageFrame {
+                t_ns: 7,
+                images: Vec::new(),
+            });
+            let mut b = Fake::new();
+            let e = run_pipeline(&mut b, ok(vec![imu(0), img]), &opts, &mut |_| {}).unwrap_err();
+            assert_eq!(e, PipelineError::Images { t_ns: 7 });
+            assert!(e.to_string().contains("front end"), "{e}");
+
+            // BadInput: counted and skipped; Fatal: stops
+            let mut b = Fake::new();
+            b.bad_at = Some(25);
+            let out = run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap();
+            assert_eq!((out.frames, out.estimates.len(), out.bad_input), (4, 3, 1));
+            assert!(out.bad_input_first[0].contains("t = 25 ns"));
+            let mut b = Fake::new();
+            b.fatal_at = Some(25);
+            let e = run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap_err();
+            assert!(matches!(e, PipelineError::Backend { t_ns: 25, .. }), "{e}");
+            assert!(e.to_string().contains("boom"));
+        }
+    }
+}

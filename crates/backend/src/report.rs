@@ -1,0 +1,441 @@
+//! The run report both back ends write (`rootvio run --report`): what ran, timing, the
+//! evaluation against ground truth (`eval`'s ATE / RPE / NEES sections) and the back end's
+//! [`Diagnostics`] (outliers, gauge, counters, series, events), the reader's fault counts and
+//! the effective configuration.
+
+use crate::pipeline::PipelineOutput;
+use crate::{Diagnostics, Estimate, GaugeEntry};
+use eval::{AlignMode, AteReport, EvalOptions, NeesReport, RpeReport};
+use geometry::Scalar;
+use nalgebra::Matrix3;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use trajectory::{PoseCov, StampedPose, Trajectory};
+
+/// Summary of per-frame times, ms.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MsStats {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub median: f64,
+    /// 95th percentile (nearest rank).
+    pub p95: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl MsStats {
+    /// Statistics of `v` (all zero when empty).
+    pub fn of(v: &[f64]) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let n = s.len();
+        let median = if n % 2 == 1 {
+            s[n / 2]
+        } else {
+            0.5 * (s[n / 2 - 1] + s[n / 2])
+        };
+        let rank = ((0.95 * n as f64).ceil() as usize).clamp(1, n);
+        Self {
+            mean: s.iter().sum::<f64>() / n as f64,
+            median,
+            p95: s[rank - 1],
+            max: s[n - 1],
+        }
+    }
+}
+
+/// One stage of the back end.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct StageReport {
+    /// Total wall time, ms.
+    pub total_ms: f64,
+    /// Times the stage ran.
+    pub count: u64,
+    /// `total_ms` divided by the frames processed.
+    pub ms_per_frame: f64,
+}
+
+/// The `timing` section.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Timing {
+    /// Wall time of each `add_frame` call.
+    pub backend_ms_per_frame: MsStats,
+    /// Per stage, from [`Diagnostics::stages`].
+    pub stages: BTreeMap<String, StageReport>,
+    /// Wall time of the whole run (reading included), s.
+    pub wall_s: f64,
+    /// Duration of the data (first to last measurement), s.
+    pub data_s: f64,
+}
+
+/// What ran, for [`RunReport::build`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunInfo {
+    /// Dataset path (as given).
+    pub dataset: Option<String>,
+    /// Back-end name ([`crate::Backend::name`]).
+    pub backend: String,
+    /// Back-end variant ([`crate::Backend::variant`]).
+    pub variant: String,
+    /// `f32` or `f64`.
+    pub precision: String,
+    /// Visual odometry (no IMU).
+    pub vo: bool,
+    /// Alignment for the ATE.
+    pub align: AlignMode,
+    /// Reader fault counts (item kind → count).
+    pub faults: BTreeMap<String, u64>,
+    /// The effective configuration.
+    pub config: serde_json::Value,
+}
+
+/// The run report (serialized as JSON by [`RunReport::to_json`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunReport {
+    /// Dataset path.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<String>,
+    /// Frames handed to the back end.
+    pub frames: usize,
+    /// Estimates returned (frames after initialization).
+    pub estimates: usize,
+    /// IMU samples fed.
+    pub imu_samples: u64,
+    /// Items the back end rejected as bad input (skipped).
+    pub rejected: u64,
+    /// Back end name.
+    pub backend: String,
+    /// Back end variant.
+    pub variant: String,
+    /// Precision.
+    pub precision: String,
+    /// Visual odometry.
+    pub vo: bool,
+    /// Timing.
+    pub timing: Timing,
+    /// Data duration / wall time of the run (above 1: faster than real time).
+    pub real_time_factor: f64,
+    /// Absolute trajectory error against the dataset's ground truth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ate: Option<AteReport>,
+    /// Relative pose error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rpe: Option<RpeReport>,
+    /// NEES (when every estimate has a pose covariance).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nees: Option<NeesReport>,
+    /// Why there is no evaluation (no ground truth, too few poses, …).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_error: Option<String>,
+    /// Diagnostics counters whose name starts with `outlier`.
+    pub outliers: BTreeMap<String, u64>,
+    /// Gauge diagnostics, one per marginalization.
+    pub gauge: Vec<GaugeEntry>,
+    /// All diagnostics counters.
+    pub counters: BTreeMap<String, u64>,
+    /// Named time series `(t_ns, value)`.
+    pub series: BTreeMap<String, Vec<(i64, f64)>>,
+    /// Events in order.
+    pub events: Vec<String>,
+    /// Reader fault counts.
+    pub faults: BTreeMap<String, u64>,
+    /// The effective configuration.
+    pub config: serde_json::Value,
+}
+
+/// The estimated trajectory (`T_w_i`, f64) of `estimates`, with covariances converted to
+/// [`PoseCov`] when every estimate has one.
+pub fn estimates_trajectory<S: Scalar>(estimates: &[Estimate<S>]) -> Trajectory {
+    let poses = estimates
+        .iter()
+        .map(|e| StampedPose {
+            t_ns: e.t_ns,
+            pose: e.state.t_w_i.cast(),
+        })
+        .collect::<Vec<_>>();
+    let cov =
+        (!estimates.is_empty() && estimates.iter().all(|e| e.pose_cov.is_some())).then(|| {
+            poses
+                .iter()
+                .zip(estimates)
+                .map(|(p, e)| pose_cov(&p.pose.r.matrix(), e.pose_cov.as_ref().expect("checked")))
+                .collect()
+        });
+    Trajectory { poses, cov }
+}
+
+/// Converts an [`Estimate::pose_cov`] (`[δp, δφ]`, world-frame rotation error
+/// `R_true = Exp(δφ) R`) to `eval`'s (orientation, position) with the body-frame orientation
+/// error `R_true = R Exp(θ)`: `θ = Rᵀ δφ`, so `Σ_θ = Rᵀ Σ_φ R`.
+pub fn pose_cov(r: &Matrix3<f64>, c: &[[f64; 6]; 6]) -> PoseCov {
+    let block = |o: usize| Matrix3::from_fn(|i, j| c[o + i][o + j]);
+    let th = r.transpose() * block(3) * r;
+    let p = block(0);
+    let arr = |m: Matrix3<f64>| std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
+    (arr(th), arr(p))
+}
+
+impl RunReport {
+    /// Builds the report; `gt` is the dataset's ground truth (`None`: no evaluation).
+    pub fn build<S: Scalar>(
+        info: RunInfo,
+        out: &PipelineOutput<S>,
+        diag: &Diagnostics,
+        gt: Option<&Trajectory>,
+    ) -> Self {
+        let frames = out.frames;
+        let per_frame = |ms: f64| if frames > 0 { ms / frames as f64 } else { 0.0 };
+        let stages = diag
+            .stages
+            .iter()
+            .map(|(k, s)| {
+                (
+                    k.clone(),
+                    StageReport {
+                        total_ms: s.total_ms,
+                        count: s.count,
+                        ms_per_frame: per_frame(s.total_ms),
+                    },
+                )
+            })
+            .collect();
+        let timing = Timing {
+            backend_ms_per_frame: MsStats::of(&out.frame_ms),
+            stages,
+            wall_s: out.wall_s,
+            data_s: out.data_s(),
+        };
+        let real_time_factor = if out.wall_s > 0.0 {
+            out.data_s() / out.wall_s
+        } else {
+            0.0
+        };
+        let (mut ate, mut rpe, mut nees, mut eval_error) = (None, None, None, None);
+        match gt {
+            None => eval_error = Some("the dataset has no ground truth".into()),
+            Some(gt) => {
+                let est = estimates_trajectory(&out.estimates);
+                let opt = EvalOptions {
+                    align: info.align,
+                    ..EvalOptions::default()
+                };
+                match eval::evaluate(gt, &est, &opt) {
+                    Ok(ev) => {
+                        ate = ev.report.ate;
+                        rpe = ev.report.rpe;
+                        nees = ev.report.nees;
+                    }
+                    Err(e) => eval_error = Some(e.to_string()),
+                }
+            }
+        }
+        let outliers = diag
+            .counters
+            .iter()
+            .filter(|(k, _)| k.starts_with("outlier"))
+            .map(|(k, v)| (k.clone(), *v))
+            .collect();
+        Self {
+            dataset: info.dataset,
+            frames,
+            estimates: out.estimates.len(),
+            imu_samples: out.imu_samples,
+            rejected: out.bad_input,
+            backend: info.backend,
+            variant: info.variant,
+            precision: info.precision,
+            vo: info.vo,
+            timing,
+            real_time_factor,
+            ate,
+            rpe,
+            nees,
+            eval_error,
+            outliers,
+            gauge: diag.gauge.clone(),
+            counters: diag.counters.clone(),
+            series: diag.series.clone(),
+            events: diag.events.clone(),
+            faults: info.faults,
+            config: info.config,
+        }
+    }
+
+    /// Pretty JSON.
+    pub fn to_json(&self) -> String {
+        // plain structs of numbers, strings and JSON values: cannot fail
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// A few lines for the terminal: frames, ATE, ms/frame, real-time factor.
+    pub fn summary(&self) -> String {
+        let t = &self.timing.backend_ms_per_frame;
+        let mut s = format!(
+            "{} {} ({}, {}{}): {} frames, {} estimates\n",
+            self.backend,
+            self.variant,
+            self.precision,
+            if self.vo { "VO" } else { "VIO" },
+            if self.rejected > 0 {
+                format!(", {} items rejected", self.rejected)
+            } else {
+                String::new()
+            },
+            self.frames,
+            self.estimates
+        );
+        match (&self.ate, &self.eval_error) {
+            (Some(a), _) => {
+                s += &format!(
+                    "ATE (align {}, {} poses): {:.4} m, {:.3} deg\n",
+                    a.align, a.n, a.rmse_m, a.rmse_deg
+                )
+            }
+            (None, Some(e)) => s += &format!("ATE: not computed: {e}\n"),
+            (None, None) => {}
+        }
+        if let Some(n) = &self.nees {
+            s += &format!("NEES: orientation {:.3}, position {:.3}\n", n.ori, n.pos);
+        }
+        s += &format!(
+            "back end: {:.3} ms/frame mean, {:.3} median, {:.3} p95; wall {:.2} s, real-time factor {:.2}\n",
+            t.mean, t.median, t.p95, self.timing.wall_s, self.real_time_factor
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::GaugeDeltas;
+    use geometry::{SE3, SO3};
+    use imu::NavState;
+    use nalgebra::Vector3;
+
+    fn pose(k: usize) -> SE3<f64> {
+        let a = k as f64 * 0.1;
+        SE3::new(
+            SO3::exp(&Vector3::new(0.0, 0.0, a)),
+            Vector3::new(a.cos(), a.sin(), 0.05 * a),
+        )
+    }
+
+    #[test]
+    fn stats_and_covariance_conversion() {
+        let s = MsStats::of(&[4.0, 1.0, 3.0, 2.0]);
+        assert_eq!((s.mean, s.median, s.p95, s.max), (2.5, 2.5, 4.0, 4.0));
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(MsStats::of(&v).p95, 95.0);
+        assert_eq!(MsStats::of(&[]), MsStats::default());
+        // world-frame δφ about z with R = rotation about x by 90°: body-frame θ about −y
+        let r = SO3::exp(&Vector3::new(std::f64::consts::FRAC_PI_2, 0.0, 0.0)).matrix();
+        let mut c = [[0.0; 6]; 6];
+        c[5][5] = 4.0;
+        c[0][0] = 1.0;
+        let (o, p) = pose_cov(&r, &c);
+        assert!(
+            (o[1][1] - 4.0).abs() < 1e-12 && o[2][2].abs() < 1e-12,
+            "{o:?}"
+        );
+        assert_eq!(p[0][0], 1.0);
+    }
+
+    #[test]
+    fn report_has_the_keys() {
+        let estimates: Vec<Estimate<f32>> = (0..30)
+            .map(|k| {
+                let mut state = NavState::identity(k as i64 * 50_000_000);
+                state.t_w_i = pose(k).cast();
+                let mut c = [[0.0; 6]; 6];
+                (0..6).for_each(|i| c[i][i] = 1e-4);
+                Estimate {
+                    t_ns: state.t_ns,
+                    state,
+                    pose_cov: Some(c),
+                }
+            })
+            .collect();
+        let gt = Trajectory::from_poses(
+            (0..30)
+                .map(|k| StampedPose {
+                    t_ns: k as i64 * 50_000_000,
+                    pose: pose(k),
+                })
+                .collect(),
+        );
+        let out = PipelineOutput {
+            frame_ms: vec![1.0; 30],
+            frames: 30,
+            imu_samples: 300,
+            bad_input: 0,
+            bad_input_first: Vec::new(),
+            wall_s: 0.5,
+            span_ns: Some((0, 1_450_000_000)),
+            estimates,
+        };
+        let mut diag = Diagnostics::default();
+        diag.add_stage("solve", 3.0);
+        diag.count("outliers_removed", 4);
+        diag.count("keyframes", 5);
+        diag.gauge.push(GaugeEntry {
+            t_ns: 7,
+            de: GaugeDeltas::default(),
+            min_eig: 1e-9,
+        });
+        diag.push_series("cond", 1, 2.0);
+        diag.events.push("initialized".into());
+        let info = RunInfo {
+            dataset: Some("d".into()),
+            backend: "smoother".into(),
+            variant: "ns/sqrt".into(),
+            precision: "f32".into(),
+            vo: false,
+            align: AlignMode::Se3,
+            faults: [("duplicate IMU time stamps".to_string(), 2)].into(),
+            config: serde_json::json!({"smoother": {"max_kfs": 7}}),
+        };
+        let r = RunReport::build(info.clone(), &out, &diag, Some(&gt));
+        let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
+        assert_eq!(v["frames"], 30);
+        assert_eq!(v["backend"], "smoother");
+        assert_eq!(v["variant"], "ns/sqrt");
+        assert_eq!(v["precision"], "f32");
+        for k in ["mean", "median", "p95", "max"] {
+            assert_eq!(v["timing"]["backend_ms_per_frame"][k], 1.0, "{k}");
+        }
+        assert_eq!(v["timing"]["stages"]["solve"]["total_ms"], 3.0);
+        assert_eq!(v["timing"]["stages"]["solve"]["ms_per_frame"], 0.1);
+        assert_eq!(v["timing"]["wall_s"], 0.5);
+        assert!((v["real_time_factor"].as_f64().unwrap() - 2.9).abs() < 1e-12);
+        assert_eq!(v["ate"]["align"], "se3");
+        assert!(v["ate"]["rmse_m"].as_f64().unwrap() < 1e-6);
+        assert!(v["ate"]["rmse_deg"].as_f64().unwrap() < 1e-3);
+        assert!(v["nees"]["pos"].is_number());
+        assert_eq!(v["outliers"], serde_json::json!({"outliers_removed": 4}));
+        assert_eq!(v["counters"]["keyframes"], 5);
+        let g = &v["gauge"][0];
+        assert_eq!(g["t_ns"], 7);
+        for k in ["x", "y", "z", "roll", "pitch", "yaw", "random"] {
+            assert!(g["dE"][k].is_number(), "{k}");
+        }
+        assert_eq!(g["min_eig"], 1e-9);
+        assert_eq!(v["series"]["cond"][0], serde_json::json!([1, 2.0]));
+        assert_eq!(v["events"][0], "initialized");
+        assert_eq!(v["faults"]["duplicate IMU time stamps"], 2);
+        assert_eq!(v["config"]["smoother"]["max_kfs"], 7);
+        assert!(v.get("eval_error").is_none());
+        assert!(r.summary().contains("30 frames"), "{}", r.summary());
+
+        // no ground truth: no ATE, the reason instead
+        let r = RunReport::build(info, &out, &diag, None);
+        let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
+        assert!(v.get("ate").is_none());
+        assert!(v["eval_error"].as_str().unwrap().contains("ground truth"));
+    }
+}

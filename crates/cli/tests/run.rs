@@ -1,0 +1,192 @@
+//! End-to-end tests of `rootvio run`: argument errors, `--print-config`, and runs on a
+//! simulated measurement stream.
+
+use rootvio::run_config::RunConfig;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn rootvio(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rootvio"))
+        .args(args)
+        .output()
+        .expect("spawn rootvio")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Exit code 2 and exactly one line `rootvio: error: …` containing `needle`.
+fn assert_one_line_error(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr:\n{err}");
+    let lines: Vec<&str> = err.trim().lines().collect();
+    assert_eq!(lines.len(), 1, "expected one line, got:\n{err}");
+    assert!(lines[0].starts_with("rootvio: error: "), "{err}");
+    assert!(lines[0].contains(needle), "'{needle}' missing in: {err}");
+}
+
+#[test]
+fn print_config_prints_toml_that_config_reads_back() {
+    let o = rootvio(&["run", "--print-config"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert_eq!(
+        RunConfig::from_toml(&text, "stdout").unwrap(),
+        RunConfig::default()
+    );
+
+    let o = rootvio(&[
+        "run",
+        "--print-config",
+        "--precision",
+        "f32",
+        "--opt",
+        "sc",
+        "--marg",
+        "sc-ldlt",
+        "--threads",
+        "2",
+        "--vo",
+        "--align",
+        "posyaw",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let c = RunConfig::from_toml(&text, "stdout").unwrap();
+    assert_eq!(c.run.precision, geometry::Precision::F32);
+    assert_eq!(c.smoother.opt, smoother::OptKind::Sc);
+    assert_eq!(c.smoother.marg, smoother::MargKind::ScLdlt);
+    assert_eq!(c.smoother.threads, 2);
+    assert!(c.run.vo);
+
+    // the printed file, read back with --config, prints the same again
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("run.toml");
+    std::fs::write(&f, &text).unwrap();
+    let o = rootvio(&["run", "--config", f.to_str().unwrap(), "--print-config"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stdout(&o), text);
+}
+
+#[test]
+fn config_errors_name_file_and_line() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("bad.toml");
+    std::fs::write(&f, "[smoother]\nmax_kfs = 7\nmax_keyframes = 7\n").unwrap();
+    let fs = f.to_str().unwrap();
+    let o = rootvio(&["run", "--config", fs, "--print-config"]);
+    assert_one_line_error(&o, &format!("{fs}:3: unknown field `max_keyframes`"));
+    std::fs::write(&f, "[run]\nbackend = \"kalman\"\n").unwrap();
+    assert_one_line_error(&rootvio(&["run", "--config", fs]), &format!("{fs}:2:"));
+    let o = rootvio(&["run", "--config", "/nonexistent/rootvio.toml"]);
+    assert_one_line_error(&o, "/nonexistent/rootvio.toml");
+}
+
+#[test]
+fn argument_errors_exit_2() {
+    for bad in [
+        &["run", "--marg", "qr"][..],
+        &["run", "--opt", "dense"],
+        &["run", "--backend", "kalman"],
+        &["run", "--align", "fancy"],
+        &["run", "--init", "magic"],
+        &["run", "--threads", "many"],
+    ] {
+        let o = rootvio(bad);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{bad:?}");
+    }
+    assert_one_line_error(
+        &rootvio(&["run", "--dataset", "/nonexistent/f", "--backend", "filter"]),
+        "/nonexistent/f",
+    );
+    assert_one_line_error(
+        &rootvio(&["run", "--dataset", "/nonexistent/rootvio/ds"]),
+        "/nonexistent/rootvio/ds",
+    );
+    assert_one_line_error(
+        &rootvio(&["run", "--dataset", ".", "--threads", "0"]),
+        "--threads",
+    );
+}
+
+fn simulate_stream(dir: &Path) {
+    let o = rootvio(&[
+        "simulate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--format",
+        "stream",
+        "--duration",
+        "8",
+    ]);
+    assert!(o.status.success(), "simulate failed: {}", stderr(&o));
+}
+
+/// The whole path (open, ground truth, pipeline, back end) on a stream: whatever the back end
+/// does, the command ends with success or with one error line, never a panic.
+#[test]
+fn run_on_a_stream_ends_cleanly() {
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("stream");
+    simulate_stream(&ds);
+    let o = rootvio(&["run", "--dataset", ds.to_str().unwrap(), "--quiet"]);
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+    if !o.status.success() {
+        assert_one_line_error(&o, "");
+    }
+    // a stream without IMU needs --vo
+    std::fs::remove_file(ds.join("imu0/data.csv")).unwrap();
+    let o = rootvio(&["run", "--dataset", ds.to_str().unwrap(), "--quiet"]);
+    assert_one_line_error(&o, "--vo");
+}
+
+/// The smoother end to end on an 8 s simulated stereo-VIO stream: trajectory, report keys and
+/// accuracy.
+#[test]
+fn smoother_runs_a_simulated_stream() {
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("stream");
+    simulate_stream(&ds);
+    let (traj, report) = (d.path().join("est.tum"), d.path().join("r.json"));
+    for precision in ["f64", "f32"] {
+        let o = rootvio(&[
+            "run",
+            "--dataset",
+            ds.to_str().unwrap(),
+            "--format",
+            "stream",
+            "--precision",
+            precision,
+            "--out-traj",
+            traj.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("ATE"), "{}", stdout(&o));
+        let est = trajectory::read_tum(&traj).unwrap();
+        assert!(est.len() > 60, "{} poses", est.len());
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        assert_eq!(v["backend"], "smoother");
+        assert_eq!(v["precision"], precision);
+        assert!(v["frames"].as_u64().unwrap() > 60);
+        assert_eq!(v["ate"]["align"], "se3");
+        let rmse = v["ate"]["rmse_m"].as_f64().unwrap();
+        assert!(rmse < 0.05, "ATE {rmse} m");
+        for k in ["mean", "median", "p95", "max"] {
+            assert!(v["timing"]["backend_ms_per_frame"][k].is_number(), "{k}");
+        }
+        assert!(v["timing"]["stages"].is_object());
+        assert!(v["real_time_factor"].as_f64().unwrap() > 0.0);
+        assert!(v["gauge"].is_array() && v["outliers"].is_object());
+        assert_eq!(v["config"]["run"]["precision"], precision);
+    }
+}

@@ -1,0 +1,991 @@
+//! SR-VINS: the square-root sliding-window filter of seed 000 (and an EKF baseline in the same
+//! code), as a [`backend::Backend`].
+//!
+//! **State** (seed 000 eq. 12), error-state columns in this order:
+//!
+//! | block | dim | tangent |
+//! |---|---|---|
+//! | IMU | 15 | [`imu::NavState::boxplus`]: `[δp, δφ, δv, δbg, δba]`, `R ← exp(δφ)R` (world) |
+//! | time offset `t_d` (if calibrated) | 1 | `t_imu = t_cam + t_d`, s |
+//! | per camera: extrinsics `T_i_c` (if calibrated) | 6 | `[δp, δφ]`, `R_i_c ← exp(δφ)R_i_c` |
+//! | per camera: intrinsics (if calibrated) | n_params | additive |
+//! | clones, newest first | 6 each | `[δp, δφ]` of `T_w_i` at the frame's IMU time |
+//! | SLAM features, newest last | 3 each | global 3-D point, additive |
+//!
+//! The uncertainty is `P = UᵀU` with `U` upper triangular (`--update pqr|llt`) or `P` itself
+//! (`--update ekf`, Joseph form). Per frame (Algorithm 1 of seed 000, update before the
+//! marginalization as OpenVINS): propagate with the `imu` crate's preintegration and clone
+//! (one staircase QR), MSCKF features (triangulated global points, nullspace projection,
+//! χ² gate with 2N−3 dof), SLAM re-observations (χ², 2N dof), SLAM delayed initialization
+//! into `U` (eqs. 24–27), one batched update (eq. 29), then the marginalization of lost SLAM
+//! features and of the oldest clone (eq. 19).
+
+mod chi2;
+mod config;
+mod cov;
+#[cfg(test)]
+mod tests;
+
+pub use chi2::chi2_95;
+pub use config::{FilterConfig, UpdateKind};
+
+use backend::{Backend, BackendError, Diagnostics, Estimate, GroundTruth, StageClock};
+use camera::Camera;
+use cov::Cov;
+use faer::{Col, Mat};
+use geometry::{SE3, SO3, Scalar};
+use imu::{ImuNoise, NavState, Preintegration};
+use measurement::{FeatureFrame, ImuSample};
+use nalgebra::{Matrix3, SVector, Vector2, Vector3};
+use sqrt::SqrtScalar;
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+
+/// Errors building a filter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FilterSetupError {
+    /// The rig cannot be used (no camera, no IMU).
+    #[error("filter: {0}")]
+    Rig(String),
+    /// The configuration is inconsistent.
+    #[error("filter: config: {0}")]
+    Config(String),
+}
+
+/// One camera with its (estimated) calibration and its state columns.
+#[derive(Clone, Debug)]
+struct CamState<S: Scalar> {
+    cam: Camera<S>,
+    t_i_c: SE3<S>,
+    extr_col: Option<usize>,
+    intr_col: Option<usize>,
+}
+
+/// A stochastic clone: the IMU pose at a frame's IMU time.
+#[derive(Clone, Copy, Debug)]
+struct CloneState<S: Scalar> {
+    t_ns: i64,
+    pose: SE3<S>,
+    /// First-estimate position (the prediction at cloning), for the FEJ Jacobians.
+    p_fej: Vector3<S>,
+}
+
+/// One observation of a track: clone time, camera, pixel.
+#[derive(Clone, Copy, Debug)]
+struct Obs {
+    t_ns: i64,
+    cam: usize,
+    uv: Vector2<f64>,
+}
+
+/// A SLAM feature in the state (global 3-D point).
+#[derive(Clone, Copy, Debug)]
+struct SlamFeature<S: Scalar> {
+    id: u64,
+    p_w: Vector3<S>,
+    /// First estimate (the linearization point of its initialization).
+    p_fej: Vector3<S>,
+    fails: u32,
+}
+
+/// Rows of one feature, whitened, over the full state width.
+struct Rows<S: SqrtScalar> {
+    h: Mat<S>,
+    r: Col<S>,
+}
+
+/// The SR-VINS filter back end over precision `S`.
+pub struct Filter<S: SqrtScalar> {
+    cfg: FilterConfig,
+    noise: ImuNoise,
+    gravity: Vector3<S>,
+    gt: Option<GroundTruth>,
+    diag: Diagnostics,
+    imu_buf: Vec<ImuSample>,
+    // state
+    initialized: bool,
+    t_init_ns: i64,
+    x: NavState<S>,
+    /// First estimates (predictions) of the IMU position and velocity (FEJ).
+    x_fej: (Vector3<S>, Vector3<S>),
+    td: S,
+    td_col: Option<usize>,
+    cams: Vec<CamState<S>>,
+    clone_start: usize,
+    clones: VecDeque<CloneState<S>>,
+    slam: Vec<SlamFeature<S>>,
+    cov: Cov<S>,
+    tracks: HashMap<u64, Vec<Obs>>,
+    frames: u64,
+}
+
+fn to_mat<S: Scalar>(m: &nalgebra::SMatrix<S, 15, 15>) -> Mat<S> {
+    Mat::from_fn(15, 15, |i, j| m[(i, j)])
+}
+
+impl<S: SqrtScalar> Filter<S> {
+    /// A filter for `rig` (cameras and IMU noise); `gt` initializes from ground truth at the
+    /// first frame it covers (`--init gt`), otherwise from the IMU at rest (static init).
+    pub fn new(
+        cfg: FilterConfig,
+        rig: &calib::Rig,
+        gt: Option<GroundTruth>,
+    ) -> Result<Self, FilterSetupError> {
+        if rig.cameras.is_empty() {
+            return Err(FilterSetupError::Rig("the rig has no camera".into()));
+        }
+        let imu = rig
+            .imu
+            .ok_or_else(|| FilterSetupError::Rig("the rig has no IMU noise model".into()))?;
+        if cfg.update == UpdateKind::Srif {
+            return Err(FilterSetupError::Config(
+                "update `srif` is not available in the estimator yet (the kernel is in sqrt::filter::srif)".into(),
+            ));
+        }
+        if cfg.max_clones < 2 {
+            return Err(FilterSetupError::Config(
+                "max_clones must be at least 2".into(),
+            ));
+        }
+        if cfg.sigma_px.is_nan() || cfg.sigma_px <= 0.0 {
+            return Err(FilterSetupError::Config("sigma_px must be positive".into()));
+        }
+        // layout: IMU | t_d | per camera extrinsics, intrinsics | clones | SLAM
+        let mut sig: Vec<f64> = Vec::new();
+        let s = [
+            cfg.init_sigma_pos_m,
+            cfg.init_sigma_ori_rad,
+            cfg.init_sigma_vel_mps,
+            cfg.init_sigma_bg,
+            cfg.init_sigma_ba,
+        ];
+        for v in s {
+            sig.extend([v; 3]);
+        }
+        let td_col = cfg.calib_time_offset.then(|| {
+            sig.push(cfg.prior_time_offset_s);
+            15
+        });
+        let mut cams = Vec::new();
+        for c in &rig.cameras {
+            let extr_col = cfg.calib_extrinsics.then(|| {
+                let at = sig.len();
+                sig.extend([cfg.prior_extr_trans_m; 3]);
+                sig.extend([cfg.prior_extr_rot_rad; 3]);
+                at
+            });
+            let np = c.camera.n_params();
+            let intr_col = cfg.calib_intrinsics.then(|| {
+                let at = sig.len();
+                for k in 0..np {
+                    sig.push(if k < 4 {
+                        cfg.prior_focal_center_px
+                    } else {
+                        cfg.prior_distortion
+                    });
+                }
+                at
+            });
+            cams.push(CamState {
+                cam: c.camera.cast(),
+                t_i_c: c.t_i_c.cast(),
+                extr_col,
+                intr_col,
+            });
+        }
+        let clone_start = sig.len();
+        let cov = Cov::from_sigmas(&sig, cfg.update);
+        Ok(Self {
+            noise: imu.noise,
+            gravity: Vector3::new(S::zero(), S::zero(), S::c(-cfg.gravity)),
+            cfg,
+            gt,
+            diag: Diagnostics::default(),
+            imu_buf: Vec::new(),
+            initialized: false,
+            t_init_ns: 0,
+            x: NavState::identity(0),
+            x_fej: (Vector3::zeros(), Vector3::zeros()),
+            td: S::c(rig.time_offset_ns as f64 * 1e-9),
+            td_col,
+            cams,
+            clone_start,
+            clones: VecDeque::new(),
+            slam: Vec::new(),
+            cov,
+            tracks: HashMap::new(),
+            frames: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
+    }
+
+    /// Current estimate of the camera–IMU time offset, s.
+    pub fn time_offset_s(&self) -> f64 {
+        self.td.f64()
+    }
+
+    /// Current extrinsics `T_i_c` of camera `i`.
+    pub fn extrinsics(&self, i: usize) -> SE3<f64> {
+        self.cams[i].t_i_c.cast()
+    }
+
+    /// Current intrinsics of camera `i`.
+    pub fn intrinsics(&self, i: usize) -> Vec<f64> {
+        self.cams[i].cam.params().iter().map(|v| v.f64()).collect()
+    }
+
+    /// Dimension of the error state.
+    pub fn state_dim(&self) -> usize {
+        self.cov.dim()
+    }
+
+    /// Number of SLAM features in the state.
+    pub fn slam_count(&self) -> usize {
+        self.slam.len()
+    }
+
+    /// Full covariance `P` of the error state (f64), for tests and diagnostics.
+    pub fn covariance(&self) -> Vec<Vec<f64>> {
+        self.cov.covariance()
+    }
+
+    fn slam_start(&self) -> usize {
+        self.clone_start + 6 * self.clones.len()
+    }
+
+    fn td_ns(&self) -> i64 {
+        (self.td.f64() * 1e9).round() as i64
+    }
+
+    /// The gyro reading at `t_ns` (nearest sample at or before).
+    fn gyro_at(&self, t_ns: i64) -> Vector3<S> {
+        let k = self.imu_buf.partition_point(|s| s.t_ns <= t_ns);
+        let s = &self.imu_buf[k.saturating_sub(1).min(self.imu_buf.len() - 1)];
+        s.gyro.map(S::c)
+    }
+
+    fn static_init(&self, t_ns: i64) -> Option<NavState<S>> {
+        let win: Vec<&ImuSample> = self
+            .imu_buf
+            .iter()
+            .filter(|s| s.t_ns <= t_ns && s.t_ns >= t_ns - 1_000_000_000)
+            .collect();
+        if win.len() < 20 || win.last()?.t_ns - win[0].t_ns < 500_000_000 {
+            return None;
+        }
+        let n = win.len() as f64;
+        let a: Vector3<f64> = win.iter().map(|s| s.accel).sum::<Vector3<f64>>() / n;
+        let g: Vector3<f64> = win.iter().map(|s| s.gyro).sum::<Vector3<f64>>() / n;
+        // R a = |a| ẑ (at rest the specific force points up)
+        let f = a.normalize();
+        let z = Vector3::z();
+        let axis = f.cross(&z);
+        let ang = f.dot(&z).clamp(-1.0, 1.0).acos();
+        let r = if axis.norm() < 1e-12 {
+            SO3::identity()
+        } else {
+            SO3::exp(&(axis.normalize() * ang))
+        };
+        Some(
+            NavState {
+                t_ns,
+                t_w_i: SE3::new(r, Vector3::zeros()),
+                vel_w: Vector3::zeros(),
+                bias_gyro: g,
+                bias_accel: Vector3::zeros(),
+            }
+            .cast(),
+        )
+    }
+
+    /// Propagates the IMU state to `t_ns` and clones it (seed 000 eq. 18).
+    fn propagate_and_clone(&mut self, t_ns: i64) -> Result<(), BackendError> {
+        let ni = 15;
+        let (phi, w_half, q) = if t_ns > self.x.t_ns {
+            let pre = Preintegration::integrate(
+                &self.imu_buf,
+                self.x.t_ns,
+                t_ns,
+                self.x.bias_gyro,
+                self.x.bias_accel,
+                &self.noise,
+            )
+            .map_err(|e| BackendError::BadInput(format!("propagation: {e}")))?;
+            let mut tr = imu::transition(&pre, &self.x, &self.gravity, &self.noise);
+            let w = tr
+                .noise_sqrt_upper(self.x.t_ns, t_ns)
+                .map_err(|e| BackendError::BadInput(format!("propagation: {e}")))?;
+            let xj = pre.predict(&self.x, &self.gravity);
+            if self.cfg.fej {
+                // first-estimate Jacobians (Li & Mourikis): Φ_pφ, Φ_vφ from the previous
+                // prediction of p_i, v_i, so that the unobservable yaw stays unobservable
+                let dt = pre.dt();
+                let (p_i, v_i) = self.x_fej;
+                let g = self.gravity;
+                let dp = xj.t_w_i.t - p_i - v_i * dt - g * (S::c(0.5) * dt * dt);
+                let dv = xj.vel_w - v_i - g * dt;
+                tr.phi
+                    .fixed_view_mut::<3, 3>(0, 3)
+                    .copy_from(&(-SO3::hat(&dp)));
+                tr.phi
+                    .fixed_view_mut::<3, 3>(6, 3)
+                    .copy_from(&(-SO3::hat(&dv)));
+            }
+            self.x = xj;
+            (to_mat(&tr.phi), to_mat(&w), to_mat(&tr.q))
+        } else {
+            let id = Mat::<S>::from_fn(ni, ni, |i, j| if i == j { S::one() } else { S::zero() });
+            (id, Mat::zeros(ni, ni), Mat::zeros(ni, ni))
+        };
+        let td = self.td_col.map(|c| {
+            // d pose(t_cam + t_d)/d t_d = [v_w; R(ω − bg)]
+            let w = self.x.t_w_i.r.act(&(self.gyro_at(t_ns) - self.x.bias_gyro));
+            let v = self.x.vel_w;
+            (c, [v.x, v.y, v.z, w.x, w.y, w.z])
+        });
+        self.cov.propagate_clone(
+            phi.as_ref(),
+            w_half.as_ref(),
+            q.as_ref(),
+            self.clone_start,
+            td,
+        );
+        self.x_fej = (self.x.t_w_i.t, self.x.vel_w);
+        self.clones.push_front(CloneState {
+            t_ns,
+            pose: self.x.t_w_i,
+            p_fej: self.x.t_w_i.t,
+        });
+        Ok(())
+    }
+
+    /// Index of the clone at `t_ns`.
+    fn clone_index(&self, t_ns: i64) -> Option<usize> {
+        self.clones.iter().position(|c| c.t_ns == t_ns)
+    }
+
+    /// Triangulates a global point from `obs` (f64): linear ray intersection, then
+    /// Gauss–Newton on the reprojection error.
+    fn triangulate(&self, obs: &[Obs]) -> Option<Vector3<f64>> {
+        let mut rays = Vec::with_capacity(obs.len());
+        for o in obs {
+            let k = self.clone_index(o.t_ns)?;
+            let c = &self.cams[o.cam];
+            let t_w_c: SE3<f64> = (self.clones[k].pose * c.t_i_c).cast();
+            let b = c.cam.cast::<f64>().unproject(&o.uv)?;
+            rays.push((t_w_c, t_w_c.r.act(&b).normalize()));
+        }
+        let mut a = Matrix3::<f64>::zeros();
+        let mut rhs = Vector3::<f64>::zeros();
+        for (t, d) in &rays {
+            let m = Matrix3::identity() - d * d.transpose();
+            a += m;
+            rhs += m * t.t;
+        }
+        let eig = nalgebra::SymmetricEigen::new(a).eigenvalues;
+        let (lo, hi) = (eig.min(), eig.max());
+        if lo.is_nan() || lo <= 0.0 || hi / lo > self.cfg.max_triangulation_cond {
+            return None;
+        }
+        let mut p = a.lu().solve(&rhs)?;
+        // Gauss–Newton refinement
+        for _ in 0..5 {
+            let mut jtj = Matrix3::<f64>::zeros();
+            let mut jtr = Vector3::<f64>::zeros();
+            for o in obs {
+                let k = self.clone_index(o.t_ns)?;
+                let c = &self.cams[o.cam];
+                let rep = factors::reproject_global(
+                    &p,
+                    &self.clones[k].pose.cast(),
+                    &c.t_i_c.cast(),
+                    &c.cam.cast::<f64>(),
+                    &o.uv,
+                )?;
+                jtj += rep.d_point.transpose() * rep.d_point;
+                jtr += rep.d_point.transpose() * rep.r;
+            }
+            let step = jtj.cholesky()?.solve(&(-jtr));
+            p += step;
+            if step.norm() < 1e-6 * (1.0 + p.norm()) {
+                break;
+            }
+        }
+        // depth checks
+        for (t, _) in &rays {
+            let pc = t.inverse().act(&p);
+            if !(pc.z > self.cfg.min_depth_m && pc.z < self.cfg.max_depth_m) {
+                return None;
+            }
+        }
+        p.iter().all(|v| v.is_finite()).then_some(p)
+    }
+
+    /// Whitened stacked rows `[H_x | H_f | r]` of the observations `obs` of a point `p_w`
+    /// (feature columns returned separately, 3 wide). `r` is the innovation `z − π`.
+    fn feature_rows(
+        &self,
+        obs: &[Obs],
+        p_w: &Vector3<S>,
+        p_fej: &Vector3<S>,
+        n: usize,
+    ) -> Option<(Mat<S>, Mat<S>, Col<S>)> {
+        let m = 2 * obs.len();
+        let w = S::c(1.0 / self.cfg.sigma_px);
+        let mut hx = Mat::<S>::zeros(m, n);
+        let mut hf = Mat::<S>::zeros(m, 3);
+        let mut r = Col::<S>::zeros(m);
+        for (o_i, o) in obs.iter().enumerate() {
+            let k = self.clone_index(o.t_ns)?;
+            let c = &self.cams[o.cam];
+            let z = o.uv.map(S::c);
+            let mut rep =
+                factors::reproject_global(p_w, &self.clones[k].pose, &c.t_i_c, &c.cam, &z)?;
+            if self.cfg.fej {
+                // ∂r/∂δφ = ∂r/∂p_w·[p_w − p_w_i]ₓ at the first estimates of point and clone
+                let d = p_fej - self.clones[k].p_fej;
+                let dphi = rep.d_point * SO3::hat(&d);
+                rep.d_pose.fixed_view_mut::<2, 3>(0, 3).copy_from(&dphi);
+            }
+            let col = self.clone_start + 6 * k;
+            for a in 0..2 {
+                let row = 2 * o_i + a;
+                r[row] = -rep.r[a] * w;
+                for b in 0..6 {
+                    hx[(row, col + b)] = rep.d_pose[(a, b)] * w;
+                }
+                for b in 0..3 {
+                    hf[(row, b)] = rep.d_point[(a, b)] * w;
+                }
+                if let Some(e) = c.extr_col {
+                    for b in 0..6 {
+                        hx[(row, e + b)] += rep.d_extr[(a, b)] * w;
+                    }
+                }
+                if let Some(ic) = c.intr_col {
+                    for b in 0..c.cam.n_params() {
+                        hx[(row, ic + b)] += rep.d_intr[(a, b)] * w;
+                    }
+                }
+            }
+        }
+        Some((hx, hf, r))
+    }
+
+    /// Left-nullspace projection of `H_f` (m × 3) applied to `[H_x | r]` by three Householder
+    /// reflections (seed 000 eq. 22); returns the last m − 3 rows.
+    fn nullspace_project(hx: Mat<S>, hf: Mat<S>, r: Col<S>) -> Rows<S> {
+        let (m, n) = hx.shape();
+        let mut hf = hf;
+        let mut hx = hx;
+        let mut r = r;
+        for j in 0..3 {
+            // reflector zeroing hf[j+1.., j]
+            let mut norm = S::zero();
+            for i in j..m {
+                norm += hf[(i, j)] * hf[(i, j)];
+            }
+            let norm = S::c(norm.f64().sqrt());
+            if norm == S::zero() {
+                continue;
+            }
+            let alpha = if hf[(j, j)] > S::zero() { -norm } else { norm };
+            let mut v: Vec<S> = (j..m).map(|i| hf[(i, j)]).collect();
+            v[0] -= alpha;
+            let vv: S = v.iter().fold(S::zero(), |a, &x| a + x * x);
+            if vv == S::zero() {
+                continue;
+            }
+            let beta = S::c(2.0) / vv;
+            let apply = |get: &dyn Fn(usize) -> S| -> S {
+                let mut s = S::zero();
+                for (t, &vt) in v.iter().enumerate() {
+                    s += vt * get(j + t);
+                }
+                s * beta
+            };
+            for c in j..3 {
+                let s = apply(&|i| hf[(i, c)]);
+                for (t, &vt) in v.iter().enumerate() {
+                    hf[(j + t, c)] -= s * vt;
+                }
+            }
+            for c in 0..n {
+                let s = apply(&|i| hx[(i, c)]);
+                if s != S::zero() {
+                    for (t, &vt) in v.iter().enumerate() {
+                        hx[(j + t, c)] -= s * vt;
+                    }
+                }
+            }
+            let s = apply(&|i| r[i]);
+            for (t, &vt) in v.iter().enumerate() {
+                r[j + t] -= s * vt;
+            }
+        }
+        Rows {
+            h: Mat::from_fn(m - 3, n, |i, c| hx[(i + 3, c)]),
+            r: Col::from_fn(m - 3, |i| r[i + 3]),
+        }
+    }
+
+    /// χ² gate of whitened rows (dof = rows, unless given).
+    fn chi2_ok(&mut self, rows: &Rows<S>, dof: usize) -> bool {
+        match self.cov.mahalanobis(rows.h.as_ref(), rows.r.as_ref()) {
+            Ok(d) => d <= self.cfg.chi2_multiplier * chi2_95(dof),
+            Err(_) => false,
+        }
+    }
+
+    /// Applies `δx` to the whole state.
+    fn apply(&mut self, dx: &Col<S>) {
+        let mut d15 = SVector::<S, 15>::zeros();
+        for i in 0..15 {
+            d15[i] = dx[i];
+        }
+        self.x = self.x.boxplus(&d15);
+        if let Some(c) = self.td_col {
+            self.td += dx[c];
+        }
+        for cam in &mut self.cams {
+            if let Some(e) = cam.extr_col {
+                let dp = Vector3::new(dx[e], dx[e + 1], dx[e + 2]);
+                let dphi = Vector3::new(dx[e + 3], dx[e + 4], dx[e + 5]);
+                cam.t_i_c = SE3::new(SO3::exp(&dphi) * cam.t_i_c.r, cam.t_i_c.t + dp);
+            }
+            if let Some(ic) = cam.intr_col {
+                let mut p = cam.cam.params();
+                for (k, v) in p.iter_mut().enumerate() {
+                    *v += dx[ic + k];
+                }
+                cam.cam.set_params(&p);
+            }
+        }
+        for (k, c) in self.clones.iter_mut().enumerate() {
+            let o = self.clone_start + 6 * k;
+            let dp = Vector3::new(dx[o], dx[o + 1], dx[o + 2]);
+            let dphi = Vector3::new(dx[o + 3], dx[o + 4], dx[o + 5]);
+            c.pose = SE3::new(SO3::exp(&dphi) * c.pose.r, c.pose.t + dp);
+        }
+        let s0 = self.slam_start();
+        for (j, f) in self.slam.iter_mut().enumerate() {
+            for a in 0..3 {
+                f.p_w[a] += dx[s0 + 3 * j + a];
+            }
+        }
+    }
+
+    fn estimate(&self, t_ns: i64) -> Estimate<S> {
+        let m = self.cov.marginal(0, 6);
+        let mut pc = [[0.0; 6]; 6];
+        for a in 0..6 {
+            for b in 0..6 {
+                pc[a][b] = m[a][b];
+            }
+        }
+        Estimate {
+            t_ns,
+            state: NavState { t_ns, ..self.x },
+            pose_cov: Some(pc),
+        }
+    }
+
+    fn record_calibration(&mut self, t_ns: i64) {
+        if self.td_col.is_some() {
+            let v = self.td.f64() * 1e3;
+            self.diag.push_series("calib.time_offset_ms", t_ns, v);
+        }
+        for i in 0..self.cams.len() {
+            let c = &self.cams[i];
+            let (t, r, p) = (
+                c.t_i_c.t.map(|v| v.f64()),
+                c.t_i_c.r.cast::<f64>().log(),
+                self.intrinsics(i),
+            );
+            let has_e = c.extr_col.is_some();
+            let has_i = c.intr_col.is_some();
+            if has_e {
+                for (a, name) in ["x", "y", "z"].iter().enumerate() {
+                    self.diag
+                        .push_series(&format!("calib.cam{i}.t_i_c.{name}_m"), t_ns, t[a]);
+                    self.diag
+                        .push_series(&format!("calib.cam{i}.r_i_c.{name}_rad"), t_ns, r[a]);
+                }
+            }
+            if has_i {
+                for (k, v) in p.iter().enumerate() {
+                    self.diag
+                        .push_series(&format!("calib.cam{i}.intr{k}"), t_ns, *v);
+                }
+            }
+        }
+    }
+
+    /// One frame after initialization (Algorithm 1).
+    fn process(&mut self, frame: &FeatureFrame, t_imu: i64) -> Result<(), BackendError> {
+        let mut clock = StageClock::start();
+        self.propagate_and_clone(t_imu)?;
+        clock.lap(&mut self.diag, "propagation");
+
+        // observations of this frame: SLAM re-observations and tracks
+        let slam_ids: HashMap<u64, usize> = self
+            .slam
+            .iter()
+            .enumerate()
+            .map(|(j, f)| (f.id, j))
+            .collect();
+        let mut seen: HashSet<u64> = HashSet::new();
+        let mut slam_obs: Vec<(usize, Obs)> = Vec::new();
+        for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
+            for o in obs {
+                let ob = Obs {
+                    t_ns: t_imu,
+                    cam: ci,
+                    uv: Vector2::new(o.uv[0], o.uv[1]),
+                };
+                seen.insert(o.id);
+                if let Some(&j) = slam_ids.get(&o.id) {
+                    slam_obs.push((j, ob));
+                } else {
+                    self.tracks.entry(o.id).or_default().push(ob);
+                }
+            }
+        }
+
+        // feature selection (OpenVINS): lost, seen at the oldest clone, max tracks
+        let full = self.clones.len() > self.cfg.max_clones;
+        let t_oldest = self.clones.back().map(|c| c.t_ns).unwrap_or(i64::MIN);
+        let mut lost = Vec::new();
+        let mut marg = Vec::new();
+        let mut maxtrack = Vec::new();
+        for (&id, obs) in &self.tracks {
+            let n_clones = obs.len();
+            if !seen.contains(&id) {
+                lost.push((n_clones, id));
+            } else if n_clones > self.cfg.max_clones {
+                maxtrack.push((n_clones, id));
+            } else if full && obs.iter().any(|o| o.t_ns == t_oldest) {
+                marg.push((n_clones, id));
+            }
+        }
+        // SLAM candidates from the max tracks
+        let mut slam_new: Vec<u64> = Vec::new();
+        let slam_on = self.cfg.max_slam > 0
+            && (t_imu - self.t_init_ns) as f64 * 1e-9 >= self.cfg.dt_slam_delay_s;
+        if slam_on {
+            maxtrack.sort_unstable();
+            let room = self.cfg.max_slam.saturating_sub(self.slam.len());
+            let take = room.min(self.cfg.max_slam_in_update);
+            while slam_new.len() < take {
+                match maxtrack.pop() {
+                    Some((_, id)) => slam_new.push(id),
+                    None => break,
+                }
+            }
+        }
+        let mut msckf: Vec<(usize, u64)> = lost
+            .iter()
+            .chain(marg.iter())
+            .chain(maxtrack.iter())
+            .copied()
+            .filter(|(n, _)| *n >= self.cfg.min_track_len)
+            .collect();
+        msckf.sort_unstable_by(|a, b| b.cmp(a));
+        msckf.truncate(self.cfg.max_msckf_in_update);
+
+        // MSCKF rows
+        let n0 = self.cov.dim();
+        let mut blocks: Vec<Rows<S>> = Vec::new();
+        let mut rejected = 0u64;
+        for &(_, id) in &msckf {
+            let obs = self.tracks.get(&id).cloned().unwrap_or_default();
+            let rows = self.triangulate(&obs).and_then(|p| {
+                let ps = p.map(S::c);
+                let (hx, hf, r) = self.feature_rows(&obs, &ps, &ps, n0)?;
+                Some(Self::nullspace_project(hx, hf, r))
+            });
+            match rows {
+                Some(rows) if rows.r.nrows() > 0 => {
+                    let dof = rows.r.nrows();
+                    let mut cl = StageClock::start();
+                    let ok = self.chi2_ok(&rows, dof);
+                    cl.lap(&mut self.diag, "chi2");
+                    if ok {
+                        blocks.push(rows);
+                    } else {
+                        rejected += 1;
+                    }
+                }
+                _ => self.diag.count("msckf_triangulation_failed", 1),
+            }
+        }
+        self.diag.count("chi2_rejected_msckf", rejected);
+        self.diag.count("chi2_rejections", rejected);
+        self.diag.count("msckf_features", blocks.len() as u64);
+        // the used and the lost tracks leave the database
+        for &(_, id) in &msckf {
+            self.tracks.remove(&id);
+        }
+        for &(_, id) in &lost {
+            self.tracks.remove(&id);
+        }
+        clock.lap(&mut self.diag, "msckf");
+
+        // SLAM re-observations
+        let mut slam_seen = vec![false; self.slam.len()];
+        let mut rej_slam = 0;
+        for (j, ob) in &slam_obs {
+            slam_seen[*j] = true;
+            let f = self.slam[*j];
+            let (hx, hf, r) =
+                match self.feature_rows(std::slice::from_ref(ob), &f.p_w, &f.p_fej, n0) {
+                    Some(x) => x,
+                    None => {
+                        self.slam[*j].fails += 1;
+                        continue;
+                    }
+                };
+            let mut h = hx;
+            let c = self.slam_start() + 3 * j;
+            for row in 0..2 {
+                for b in 0..3 {
+                    h[(row, c + b)] = hf[(row, b)];
+                }
+            }
+            let rows = Rows { h, r };
+            if self.chi2_ok(&rows, 2) {
+                blocks.push(rows);
+            } else {
+                self.slam[*j].fails += 1;
+                rej_slam += 1;
+            }
+        }
+        self.diag.count("chi2_rejected_slam", rej_slam);
+        self.diag.count("chi2_rejections", rej_slam);
+        clock.lap(&mut self.diag, "slam_update");
+
+        // SLAM delayed initialization, appended to the state (eqs. 24–27)
+        let mut rej_init = 0;
+        for id in slam_new {
+            let Some(obs) = self.tracks.get(&id).cloned() else {
+                continue;
+            };
+            let Some(p) = self.triangulate(&obs) else {
+                continue;
+            };
+            let p_s = p.map(S::c);
+            let n = self.cov.dim();
+            let Some((hx, hf, r)) = self.feature_rows(&obs, &p_s, &p_s, n) else {
+                continue;
+            };
+            // χ² on the projected rows (2N dof as OpenVINS)
+            let ns = Self::nullspace_project(hx.clone(), hf.clone(), r.clone());
+            if !self.chi2_ok(&ns, 2 * obs.len()) {
+                rej_init += 1;
+                self.tracks.remove(&id);
+                continue;
+            }
+            match self
+                .cov
+                .append_feature(hx.as_ref(), hf.as_ref(), r.as_ref())
+            {
+                Ok(app) => {
+                    let p_new =
+                        Vector3::new(p_s.x + app.df[0], p_s.y + app.df[1], p_s.z + app.df[2]);
+                    self.slam.push(SlamFeature {
+                        id,
+                        p_w: p_new,
+                        p_fej: p_s,
+                        fails: 0,
+                    });
+                    slam_seen.push(true);
+                    blocks.push(Rows {
+                        h: app.h_null,
+                        r: app.r_null,
+                    });
+                }
+                Err(_) => self.diag.count("slam_init_failed", 1),
+            }
+            self.tracks.remove(&id);
+        }
+        self.diag.count("chi2_rejected_slam_init", rej_init);
+        self.diag.count("chi2_rejections", rej_init);
+        self.diag
+            .push_series("slam_features", t_imu, self.slam.len() as f64);
+        clock.lap(&mut self.diag, "slam_init");
+
+        // one batched update (eq. 29)
+        let n = self.cov.dim();
+        let m: usize = blocks.iter().map(|b| b.r.nrows()).sum();
+        if m > 0 {
+            let mut h = Mat::<S>::zeros(m, n);
+            let mut r = Col::<S>::zeros(m);
+            let mut row = 0;
+            for b in &blocks {
+                for i in 0..b.r.nrows() {
+                    for c in 0..b.h.ncols() {
+                        h[(row + i, c)] = b.h[(i, c)];
+                    }
+                    r[row + i] = b.r[i];
+                }
+                row += b.r.nrows();
+            }
+            match self.cov.update(h.as_ref(), r.as_ref()) {
+                Ok((dx, cond)) => {
+                    self.apply(&dx);
+                    if self.cfg.record_cond && cond.is_finite() {
+                        self.diag.push_series("cond_f", t_imu, cond);
+                    }
+                    self.diag.count("update_rows", m as u64);
+                }
+                Err(e) => {
+                    self.diag.count("update_failed", 1);
+                    self.diag
+                        .events
+                        .push(format!("{t_imu}: update failed: {e}"));
+                }
+            }
+        }
+        clock.lap(&mut self.diag, "update");
+
+        // marginalization: lost SLAM features, the oldest clone
+        let mut drop = Vec::new();
+        let s0 = self.slam_start();
+        let mut keep_slam = Vec::new();
+        for (j, f) in self.slam.iter().enumerate() {
+            if !slam_seen[j] || f.fails > 1 {
+                drop.extend(s0 + 3 * j..s0 + 3 * j + 3);
+            } else {
+                keep_slam.push(*f);
+            }
+        }
+        let mut drop_clone = None;
+        if self.clones.len() > self.cfg.max_clones {
+            let k = self.clones.len() - 1;
+            let c = self.clone_start + 6 * k;
+            drop_clone = Some(self.clones[k].t_ns);
+            let mut d: Vec<usize> = (c..c + 6).collect();
+            d.extend(drop);
+            drop = d;
+        }
+        self.cov.marginalize(&drop);
+        self.slam = keep_slam;
+        if let Some(t) = drop_clone {
+            self.clones.pop_back();
+            for obs in self.tracks.values_mut() {
+                obs.retain(|o| o.t_ns != t);
+            }
+            self.tracks.retain(|_, o| !o.is_empty());
+        }
+        clock.lap(&mut self.diag, "marginalization");
+        debug_assert_eq!(self.cov.dim(), self.slam_start() + 3 * self.slam.len());
+        Ok(())
+    }
+}
+
+impl<S: SqrtScalar> Backend<S> for Filter<S> {
+    fn name(&self) -> &'static str {
+        "filter"
+    }
+
+    fn variant(&self) -> String {
+        self.cfg.update.label().to_string()
+    }
+
+    fn add_imu(&mut self, sample: &ImuSample) -> Result<(), BackendError> {
+        if let Some(l) = self.imu_buf.last()
+            && sample.t_ns <= l.t_ns
+        {
+            return Err(BackendError::BadInput(format!(
+                "IMU sample at {} ns is not after the previous one at {} ns",
+                sample.t_ns, l.t_ns
+            )));
+        }
+        self.imu_buf.push(*sample);
+        // keep a few seconds (static init needs 1 s; propagation needs the last state time)
+        let keep_from = if self.initialized {
+            self.x.t_ns - 100_000_000
+        } else {
+            sample.t_ns - 2_000_000_000
+        };
+        if self.imu_buf.len() > 4096 {
+            let k = self.imu_buf.partition_point(|s| s.t_ns < keep_from);
+            if k > 1 {
+                self.imu_buf.drain(..k - 1);
+            }
+        }
+        Ok(())
+    }
+
+    fn add_frame(&mut self, frame: &FeatureFrame) -> Result<Option<Estimate<S>>, BackendError> {
+        let Some(last_imu) = self.imu_buf.last().map(|s| s.t_ns) else {
+            return Ok(None);
+        };
+        let t_imu = (frame.t_ns + self.td_ns()).min(last_imu);
+        if !self.initialized {
+            let s0 = match &self.gt {
+                Some(gt) => gt.state_at::<S>(t_imu),
+                None => self.static_init(t_imu),
+            };
+            let Some(s0) = s0 else {
+                return Ok(None);
+            };
+            if self.imu_buf.first().is_none_or(|s| s.t_ns > t_imu) {
+                return Ok(None);
+            }
+            self.x = s0;
+            self.x_fej = (s0.t_w_i.t, s0.vel_w);
+            self.initialized = true;
+            self.t_init_ns = t_imu;
+            self.diag.events.push(format!(
+                "{t_imu}: initialized from {}",
+                if self.gt.is_some() {
+                    "ground truth"
+                } else {
+                    "IMU at rest"
+                }
+            ));
+            // first clone without propagation
+            self.propagate_and_clone(t_imu)?;
+            for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
+                for o in obs {
+                    self.tracks.entry(o.id).or_default().push(Obs {
+                        t_ns: t_imu,
+                        cam: ci,
+                        uv: Vector2::new(o.uv[0], o.uv[1]),
+                    });
+                }
+            }
+            self.frames += 1;
+            return Ok(Some(self.estimate(t_imu)));
+        }
+        if t_imu <= self.x.t_ns {
+            return Err(BackendError::BadInput(format!(
+                "frame at {} ns is not after the state at {} ns",
+                frame.t_ns, self.x.t_ns
+            )));
+        }
+        self.process(frame, t_imu)?;
+        self.frames += 1;
+        self.record_calibration(t_imu);
+        if !(self.x.t_w_i.t.iter().all(|v| v.finite())) {
+            return Err(BackendError::Fatal("state is not finite".into()));
+        }
+        Ok(Some(self.estimate(t_imu)))
+    }
+
+    fn diagnostics(&self) -> &Diagnostics {
+        &self.diag
+    }
+}
+
+/// Scalar values of the configuration (for `--print-config` and reports).
+pub fn config_map(cfg: &FilterConfig) -> backend::ConfigMap {
+    match serde_json::to_value(cfg) {
+        Ok(serde_json::Value::Object(m)) => m.into_iter().collect::<BTreeMap<_, _>>(),
+        _ => BTreeMap::new(),
+    }
+}

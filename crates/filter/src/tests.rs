@@ -1,0 +1,191 @@
+//! One propagation with cloning, one update, one marginalization and one SLAM initialization
+//! of the square-root forms equal the f64 EKF on the same inputs (UᵀU vs P and δx: 1e-9
+//! relative in f64, 1e-4 in f32); P-QR and LLT updates equal each other.
+
+use crate::UpdateKind;
+use crate::cov::Cov;
+use faer::{Col, Mat};
+use sqrt::SqrtScalar;
+
+/// Deterministic pseudo-random numbers in [−1, 1).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+fn cast<S: SqrtScalar>(m: &Mat<f64>) -> Mat<S> {
+    Mat::from_fn(m.nrows(), m.ncols(), |i, j| S::c(m[(i, j)]))
+}
+
+fn rel(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    let (mut d, mut s) = (0.0, 0.0);
+    for (ra, rb) in a.iter().zip(b) {
+        for (x, y) in ra.iter().zip(rb) {
+            d += (x - y) * (x - y);
+            s += y * y;
+        }
+    }
+    (d / s.max(1e-300)).sqrt()
+}
+
+fn rel_col<S: SqrtScalar>(a: &Col<S>, b: &Col<f64>) -> f64 {
+    let (mut d, mut s) = (0.0, 0.0);
+    for i in 0..b.nrows() {
+        d += (a[i].f64() - b[i]).powi(2);
+        s += b[i] * b[i];
+    }
+    (d / s.max(1e-300)).sqrt()
+}
+
+fn tol<S: SqrtScalar>() -> f64 {
+    if S::NAME == "f64" { 1e-9 } else { 1e-4 }
+}
+
+/// A filter-shaped state: 15 IMU + 1 t_d + 14 calibration + 3 clones, random correlations.
+fn setup<S: SqrtScalar>(kind: UpdateKind, g: &mut Lcg) -> (Cov<S>, Cov<f64>, usize) {
+    let n = 15 + 1 + 14 + 18;
+    let sig: Vec<f64> = (0..n).map(|i| 0.01 + 0.05 * (i % 7) as f64).collect();
+    let mut a = Cov::<S>::from_sigmas(&sig, kind);
+    let mut b = Cov::<f64>::from_sigmas(&sig, UpdateKind::Ekf);
+    // correlate by one random update shared by both
+    let h = Mat::<f64>::from_fn(20, n, |_, _| g.next());
+    let r = Col::<f64>::from_fn(20, |_| g.next());
+    a.update(
+        cast::<S>(&h).as_ref(),
+        Col::from_fn(20, |i| S::c(r[i])).as_ref(),
+    )
+    .unwrap();
+    b.update(h.as_ref(), r.as_ref()).unwrap();
+    (a, b, n)
+}
+
+fn check_all<S: SqrtScalar>(kind: UpdateKind) {
+    let mut g = Lcg(42);
+    let (mut a, mut b, n) = setup::<S>(kind, &mut g);
+    assert!(rel(&a.covariance(), &b.covariance()) < tol::<S>());
+    // propagation with cloning and the time-offset column
+    let phi = Mat::<f64>::from_fn(15, 15, |i, j| if i == j { 1.0 } else { 0.1 * g.next() });
+    let w = Mat::<f64>::from_fn(15, 15, |i, j| {
+        if i <= j {
+            0.01 * g.next() + if i == j { 0.02 } else { 0.0 }
+        } else {
+            0.0
+        }
+    });
+    let q = w.transpose() * &w;
+    let j = [0.3, -0.2, 0.1, 0.05, 0.02, -0.04];
+    let at = 30;
+    a.propagate_clone(
+        cast::<S>(&phi).as_ref(),
+        cast::<S>(&w).as_ref(),
+        cast::<S>(&q).as_ref(),
+        at,
+        Some((15, j.map(S::c))),
+    );
+    b.propagate_clone(phi.as_ref(), w.as_ref(), q.as_ref(), at, Some((15, j)));
+    assert_eq!(a.dim(), n + 6);
+    let e = rel(&a.covariance(), &b.covariance());
+    assert!(e < tol::<S>(), "{kind:?} {}: propagation {e:e}", S::NAME);
+    // update touching the IMU, calibration and two clones
+    let m = 30;
+    let h = Mat::<f64>::from_fn(m, n + 6, |i, c| {
+        if c < 42 && (c + i) % 3 != 0 {
+            g.next()
+        } else {
+            0.0
+        }
+    });
+    let r = Col::<f64>::from_fn(m, |_| g.next());
+    let (dxa, _) = a
+        .update(
+            cast::<S>(&h).as_ref(),
+            Col::from_fn(m, |i| S::c(r[i])).as_ref(),
+        )
+        .unwrap();
+    let (dxb, _) = b.update(h.as_ref(), r.as_ref()).unwrap();
+    let e = rel(&a.covariance(), &b.covariance());
+    assert!(e < tol::<S>(), "{kind:?} {}: update {e:e}", S::NAME);
+    let e = rel_col(&dxa, &dxb);
+    assert!(e < tol::<S>(), "{kind:?} {}: δx {e:e}", S::NAME);
+    // Mahalanobis distance
+    let hm = Mat::<f64>::from_fn(5, n + 6, |_, c| if c < 36 { g.next() } else { 0.0 });
+    let rm = Col::<f64>::from_fn(5, |_| g.next());
+    let da = a
+        .mahalanobis(
+            cast::<S>(&hm).as_ref(),
+            Col::from_fn(5, |i| S::c(rm[i])).as_ref(),
+        )
+        .unwrap();
+    let db = b.mahalanobis(hm.as_ref(), rm.as_ref()).unwrap();
+    assert!((da - db).abs() / db < tol::<S>() * 10.0, "{da} vs {db}");
+    // SLAM initialization (feature appended last)
+    let hx = Mat::<f64>::from_fn(8, n + 6, |_, c| if c < 40 { g.next() } else { 0.0 });
+    let hf = Mat::<f64>::from_fn(8, 3, |_, _| g.next());
+    let rs = Col::<f64>::from_fn(8, |_| g.next());
+    let fa = a
+        .append_feature(
+            cast::<S>(&hx).as_ref(),
+            cast::<S>(&hf).as_ref(),
+            Col::from_fn(8, |i| S::c(rs[i])).as_ref(),
+        )
+        .unwrap();
+    let fb = b
+        .append_feature(hx.as_ref(), hf.as_ref(), rs.as_ref())
+        .unwrap();
+    assert_eq!(a.dim(), n + 9);
+    let e = rel(&a.covariance(), &b.covariance());
+    assert!(e < tol::<S>(), "{kind:?} {}: SLAM init {e:e}", S::NAME);
+    assert!(rel_col(&fa.df, &fb.df) < tol::<S>());
+    // marginalization of the oldest clone (last clone block, before the feature)
+    let drop: Vec<usize> = (at + 12..at + 18).collect();
+    a.marginalize(&drop);
+    b.marginalize(&drop);
+    assert_eq!(a.dim(), n + 3);
+    let e = rel(&a.covariance(), &b.covariance());
+    assert!(
+        e < tol::<S>(),
+        "{kind:?} {}: marginalization {e:e}",
+        S::NAME
+    );
+}
+
+#[test]
+fn srf_pqr_equals_ekf_f64() {
+    check_all::<f64>(UpdateKind::Pqr);
+}
+
+#[test]
+fn srf_llt_equals_ekf_f64() {
+    check_all::<f64>(UpdateKind::Llt);
+}
+
+#[test]
+fn srf_pqr_equals_ekf_f32() {
+    check_all::<f32>(UpdateKind::Pqr);
+}
+
+#[test]
+fn srf_llt_equals_ekf_f32() {
+    check_all::<f32>(UpdateKind::Llt);
+}
+
+#[test]
+fn pqr_equals_llt() {
+    let mut g = Lcg(7);
+    let (mut a, _, n) = setup::<f64>(UpdateKind::Pqr, &mut g);
+    let mut g2 = Lcg(7);
+    let (mut b, _, _) = setup::<f64>(UpdateKind::Llt, &mut g2);
+    let h = Mat::<f64>::from_fn(12, n, |_, c| if c < 30 { g.next() } else { 0.0 });
+    let r = Col::<f64>::from_fn(12, |_| g.next());
+    let (dxa, _) = a.update(h.as_ref(), r.as_ref()).unwrap();
+    let (dxb, _) = b.update(h.as_ref(), r.as_ref()).unwrap();
+    assert!(rel(&a.covariance(), &b.covariance()) < 1e-10);
+    let dxb64 = Col::<f64>::from_fn(n, |i| dxb[i]);
+    assert!(rel_col(&dxa, &dxb64) < 1e-10);
+}

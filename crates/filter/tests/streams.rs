@@ -1,0 +1,58 @@
+//! The filter on measurement streams: a short simulated stream meets an RMSE gate, and the
+//! shared `udel_gore_mono` stream (OpenVINS: 0.141° / 0.049 m without alignment) when present.
+
+mod common;
+
+use filter::{FilterConfig, UpdateKind};
+
+fn simulated_stream(secs: f64) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = sim::SimConfig::new(sim::OutputFormat::Stream);
+    cfg.duration_s = Some(secs);
+    cfg.mono = true;
+    sim::simulate(&cfg, dir.path(), &|_, _| {}).unwrap();
+    dir
+}
+
+fn report(name: &str, f: &common::RunFigures) {
+    eprintln!(
+        "{name}: {} frames, RMSE {:.4} deg {:.4} m, NEES ori {:.2} pos {:.2}, {:.2} ms/frame median",
+        f.frames, f.rmse_deg, f.rmse_m, f.nees_ori, f.nees_pos, f.ms_median
+    );
+}
+
+#[test]
+fn simulated_stream_meets_rmse_gate() {
+    let dir = simulated_stream(20.0);
+    for kind in [UpdateKind::Pqr, UpdateKind::Llt, UpdateKind::Ekf] {
+        let cfg = FilterConfig {
+            update: kind,
+            ..FilterConfig::default()
+        };
+        let f = common::run_stream::<f64>(dir.path(), cfg.clone(), None, None);
+        report(kind.label(), &f);
+        assert!(f.frames > 150, "{}", f.frames);
+        assert!(f.rmse_m < 0.15 && f.rmse_deg < 0.5, "{kind:?}: {f:?}");
+        if kind != UpdateKind::Ekf {
+            let g = common::run_stream::<f32>(dir.path(), cfg, None, None);
+            report(&format!("{} f32", kind.label()), &g);
+            assert!(g.rmse_m < 0.15 && g.rmse_deg < 0.5, "{kind:?} f32: {g:?}");
+        }
+    }
+}
+
+#[test]
+fn udel_gore_mono_first_60_s() {
+    let Some(root) = common::stream_root("udel_gore_mono") else {
+        eprintln!("skipped: ../shared/data/streams/udel_gore_mono is absent");
+        return;
+    };
+    let f = common::run_stream::<f64>(&root, FilterConfig::default(), Some(60.0), None);
+    report("udel_gore_mono 60 s f64", &f);
+    assert!(f.frames > 500);
+    // OpenVINS over the whole run: 0.141 deg / 0.049 m; a loose gate on the first minute
+    assert!(f.rmse_deg < 0.3 && f.rmse_m < 0.1, "{f:?}");
+    let g = common::run_stream::<f32>(&root, FilterConfig::default(), Some(60.0), None);
+    report("udel_gore_mono 60 s f32", &g);
+    assert!(g.rmse_deg < 0.3 && g.rmse_m < 0.1, "{g:?}");
+}

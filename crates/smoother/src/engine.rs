@@ -1,0 +1,1398 @@
+//! The smoother's per-frame work (Basalt's `measure()`): IMU prediction, observations,
+//! keyframes and triangulation, LM on the reduced camera system, outlier rejection and
+//! marginalization, generic over the landmark elimination `B` (`--opt ns|sc`).
+
+use crate::config::{MargKind, SmootherConfig};
+use crate::problem::{
+    CamRig, PoseFactor, Prior, PriorForm, Scratch, VisionWeights, fill_block, gauge_directions,
+    gauge_factor, imu_factor, landmark_cost,
+};
+use crate::triangulate::triangulate;
+use crate::window::{FULL_DIM, Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM, nav_minus};
+use backend::{Diagnostics, GaugeDeltas, GaugeEntry, GroundTruth, StageClock};
+use factors::InvDistLandmark;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::{Mat, Par};
+use geometry::{SE3, SO3};
+use imu::{ImuNoise, NavState, Preintegration};
+use measurement::{FeatureFrame, ImuSample};
+use nalgebra::{SMatrix, Vector2, Vector3};
+use rayon::prelude::*;
+use sqrt::SqrtScalar;
+use sqrt::linearization::LandmarkLinearization;
+use sqrt::marg::RankThreshold;
+use sqrt::rcs::{Rcs, RcsWorkspace, SolveWorkspace, accumulate, solve_damped};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Why a frame could not be processed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameError {
+    /// Skip this frame, go on.
+    Skip(String),
+    /// Cannot go on.
+    Fatal(String),
+}
+
+/// Window, workspaces and diagnostics of one smoother run.
+pub struct Engine<S: SqrtScalar, B: LandmarkLinearization<S>> {
+    cfg: SmootherConfig,
+    rig: CamRig<S>,
+    noise: Option<ImuNoise>,
+    gravity: Vector3<S>,
+    vo: bool,
+    full_dim: usize,
+    time_offset_ns: i64,
+    gt: Option<GroundTruth>,
+    imu_buf: Vec<ImuSample>,
+    frames: BTreeMap<i64, Frame<S>>,
+    preint: BTreeMap<i64, (Preintegration<S>, SMatrix<S, 9, 9>)>,
+    landmarks: BTreeMap<u64, Landmark<S>>,
+    tracks: BTreeMap<u64, Vec<Obs<S>>>,
+    prior: Option<Prior<S>>,
+    gauge: Option<GaugePrior<S>>,
+    frames_after_kf: usize,
+    current_ids: BTreeSet<u64>,
+    blocks: Vec<B>,
+    block_ids: Vec<u64>,
+    block_ok: Vec<bool>,
+    scratch: Vec<Scratch>,
+    rcs: Rcs<S>,
+    rcs_ws: RcsWorkspace<S>,
+    solve_ws: SolveWorkspace<S>,
+    addjr_buf: MemBuffer,
+    addjr_cols: usize,
+    pool: Option<rayon::ThreadPool>,
+    rng_state: u64,
+    /// Diagnostics of the run.
+    pub diag: Diagnostics,
+}
+
+/// Everything a linearization holds for the LM inner loop.
+struct Linearization<S: SqrtScalar> {
+    order: Order,
+    pose_factors: Vec<PoseFactor<S>>,
+    prior_delta: Vec<S>,
+    cost: f64,
+}
+
+impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
+    /// A new engine.
+    pub fn new(
+        cfg: SmootherConfig,
+        rig: CamRig<S>,
+        noise: Option<ImuNoise>,
+        vo: bool,
+        time_offset_ns: i64,
+        gt: Option<GroundTruth>,
+    ) -> Self {
+        let pool = (cfg.threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(cfg.threads)
+                .build()
+                .expect("rayon pool")
+        });
+        let nscratch = cfg.threads.max(1);
+        Self {
+            full_dim: if vo { POSE_DIM } else { FULL_DIM },
+            cfg,
+            rig,
+            noise,
+            gravity: imu::gravity_w(),
+            vo,
+            time_offset_ns,
+            gt,
+            imu_buf: Vec::new(),
+            frames: BTreeMap::new(),
+            preint: BTreeMap::new(),
+            landmarks: BTreeMap::new(),
+            tracks: BTreeMap::new(),
+            prior: None,
+            gauge: None,
+            frames_after_kf: 0,
+            current_ids: BTreeSet::new(),
+            blocks: Vec::new(),
+            block_ids: Vec::new(),
+            block_ok: Vec::new(),
+            scratch: (0..nscratch).map(|_| Scratch::default()).collect(),
+            rcs: Rcs::zeros(0),
+            rcs_ws: RcsWorkspace::default(),
+            solve_ws: SolveWorkspace::default(),
+            addjr_buf: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
+            addjr_cols: 0,
+            pool,
+            rng_state: 0x9E37_79B9_7F4A_7C15,
+            diag: Diagnostics::default(),
+        }
+    }
+
+    /// Feeds an IMU sample.
+    pub fn add_imu(&mut self, s: &ImuSample) -> Result<(), FrameError> {
+        if self.vo {
+            return Ok(());
+        }
+        if let Some(last) = self.imu_buf.last()
+            && s.t_ns <= last.t_ns
+        {
+            self.diag.count("imu_out_of_order", 1);
+            return Err(FrameError::Skip(format!(
+                "IMU sample at {} ns is not after the previous one at {} ns",
+                s.t_ns, last.t_ns
+            )));
+        }
+        if !(s.gyro.iter().chain(s.accel.iter()).all(|v| v.is_finite())) {
+            self.diag.count("imu_non_finite", 1);
+            return Err(FrameError::Skip(format!(
+                "IMU sample at {} ns is not finite",
+                s.t_ns
+            )));
+        }
+        self.imu_buf.push(*s);
+        Ok(())
+    }
+
+    /// The newest state.
+    pub fn newest(&self) -> Option<&NavState<S>> {
+        self.frames.values().next_back().map(|f| &f.state)
+    }
+
+    /// Processes one frame; returns the newest state.
+    pub fn add_frame(&mut self, frame: &FeatureFrame) -> Result<NavState<S>, FrameError> {
+        let t = frame.t_ns + self.time_offset_ns;
+        if frame.cams.len() > self.rig.cams.len() {
+            return Err(FrameError::Fatal(format!(
+                "frame at {} ns has {} cameras, the calibration {}",
+                frame.t_ns,
+                frame.cams.len(),
+                self.rig.cams.len()
+            )));
+        }
+        if let Some((&last, _)) = self.frames.iter().next_back()
+            && t <= last
+        {
+            self.diag.count("frames_out_of_order", 1);
+            return Err(FrameError::Skip(format!(
+                "frame at {} ns is not after the previous one at {last} ns",
+                frame.t_ns
+            )));
+        }
+        let mut clock = StageClock::start();
+        let state = if self.frames.is_empty() {
+            self.initialize(t)?
+        } else {
+            self.predict(t)?
+        };
+        clock.lap(&mut self.diag, "predict");
+        self.frames.insert(t, Frame::new(state, true));
+        if self.prior.is_none() {
+            self.init_prior(t);
+        }
+        self.add_observations(t, frame);
+        self.keyframe_and_triangulate(t);
+        clock.lap(&mut self.diag, "observations");
+        self.optimize()?;
+        let mut clock = StageClock::start();
+        self.remove_outliers();
+        clock.lap(&mut self.diag, "outliers");
+        self.marginalize()?;
+        clock.lap(&mut self.diag, "marginalize");
+        let s = self.frames[&t].state;
+        if !(s.t_w_i.t.iter().chain(s.vel_w.iter()).all(|v| v.finite())) {
+            return Err(FrameError::Fatal(format!(
+                "state became non-finite at {} ns",
+                frame.t_ns
+            )));
+        }
+        Ok(s)
+    }
+
+    fn initialize(&mut self, t: i64) -> Result<NavState<S>, FrameError> {
+        if let Some(gt) = &self.gt {
+            if let Some(s) = gt.state_at::<S>(t) {
+                let mut s = s;
+                if self.vo {
+                    s.vel_w = Vector3::zeros();
+                }
+                self.diag
+                    .events
+                    .push(format!("initialized from ground truth at {t} ns"));
+                return Ok(s);
+            }
+            self.diag.events.push(format!(
+                "no ground truth at {t} ns: initializing from the data"
+            ));
+        }
+        if self.vo {
+            self.diag
+                .events
+                .push(format!("VO initialized at the identity pose at {t} ns"));
+            return Ok(NavState::identity(t));
+        }
+        // at rest: gravity direction from the accelerometer around t (Basalt's static init)
+        let near: Vec<&ImuSample> = self
+            .imu_buf
+            .iter()
+            .filter(|s| (s.t_ns - t).abs() <= 100_000_000)
+            .collect();
+        if near.is_empty() {
+            return Err(FrameError::Skip(format!(
+                "no IMU sample within 0.1 s of the first frame at {t} ns"
+            )));
+        }
+        let mut a = Vector3::<f64>::zeros();
+        for s in &near {
+            a += s.accel;
+        }
+        a /= near.len() as f64;
+        let r = rotation_between(&a.normalize(), &Vector3::z());
+        self.diag.events.push(format!(
+            "initialized at rest at {t} ns from {} IMU samples (gravity direction; v = 0, biases 0)",
+            near.len()
+        ));
+        Ok(NavState {
+            t_ns: t,
+            t_w_i: SE3::new(r.cast(), Vector3::zeros()),
+            vel_w: Vector3::zeros(),
+            bias_gyro: Vector3::zeros(),
+            bias_accel: Vector3::zeros(),
+        })
+    }
+
+    fn init_prior(&mut self, t: i64) {
+        let s = self.frames[&t].state;
+        self.gauge = Some(GaugePrior {
+            t_ns: t,
+            pose: s.t_w_i,
+            sqrt_w: S::c(self.cfg.init_pose_weight.sqrt()),
+            full_pose: self.vo,
+        });
+        let dim = self.full_dim;
+        let form = if self.vo {
+            match self.cfg.marg {
+                MargKind::Sc => PriorForm::Hessian {
+                    h: Mat::zeros(dim, dim),
+                    b: Mat::zeros(dim, 1),
+                },
+                _ => PriorForm::Sqrt {
+                    j: Mat::zeros(0, dim),
+                    r: Vec::new(),
+                },
+            }
+        } else {
+            // bias priors (Basalt puts the gyro weight on the accel bias and vice versa; we
+            // put each weight on its own bias)
+            let mut j = Mat::<S>::zeros(6, dim);
+            let (wg, wa) = (
+                self.cfg.init_bg_weight.sqrt(),
+                self.cfg.init_ba_weight.sqrt(),
+            );
+            for i in 0..3 {
+                j[(i, 9 + i)] = S::c(wg);
+                j[(3 + i, 12 + i)] = S::c(wa);
+            }
+            match self.cfg.marg {
+                MargKind::Sc => {
+                    let h = j.transpose() * &j;
+                    PriorForm::Hessian {
+                        h,
+                        b: Mat::zeros(dim, 1),
+                    }
+                }
+                _ => PriorForm::Sqrt {
+                    j,
+                    r: vec![S::zero(); 6],
+                },
+            }
+        };
+        self.frames.get_mut(&t).unwrap().set_linearized();
+        self.prior = Some(Prior {
+            form,
+            frames: vec![(t, dim)],
+        });
+    }
+
+    fn predict(&mut self, t: i64) -> Result<NavState<S>, FrameError> {
+        let (&tl, last) = self.frames.iter().next_back().unwrap();
+        let last = last.state;
+        if self.vo {
+            // constant velocity on poses
+            let mut it = self.frames.iter().rev();
+            it.next();
+            let pose = match it.next() {
+                Some((&tp, prev)) => {
+                    let rel = prev.state.t_w_i.inverse() * last.t_w_i;
+                    let u = (t - tl) as f64 / (tl - tp) as f64;
+                    let xi = rel.log() * S::c(u);
+                    last.t_w_i * SE3::exp(&xi)
+                }
+                None => last.t_w_i,
+            };
+            return Ok(NavState {
+                t_ns: t,
+                t_w_i: pose,
+                ..last
+            });
+        }
+        let noise = self.noise.expect("VIO has IMU noise");
+        let pre = Preintegration::integrate(
+            &self.imu_buf,
+            tl,
+            t,
+            last.bias_gyro,
+            last.bias_accel,
+            &noise,
+        )
+        .map_err(|e| {
+            self.diag.count("imu_not_covered", 1);
+            FrameError::Skip(format!("frame at {t} ns: {e}"))
+        })?;
+        let l = pre
+            .sqrt_info()
+            .map_err(|e| FrameError::Skip(e.to_string()))?;
+        let s = pre.predict(&last, &self.gravity);
+        self.preint.insert(tl, (pre, l));
+        // keep one sample at or before t
+        let k = self.imu_buf.partition_point(|s| s.t_ns <= t);
+        if k > 1 {
+            self.imu_buf.drain(..k - 1);
+        }
+        Ok(NavState { t_ns: t, ..s })
+    }
+
+    fn add_observations(&mut self, t: i64, frame: &FeatureFrame) {
+        self.current_ids.clear();
+        for (cam, obs) in frame.cams.iter().enumerate() {
+            for o in obs {
+                if !(o.uv[0].is_finite() && o.uv[1].is_finite()) {
+                    self.diag.count("obs_non_finite", 1);
+                    continue;
+                }
+                let ob = Obs {
+                    t_ns: t,
+                    cam,
+                    uv: Vector2::new(S::c(o.uv[0]), S::c(o.uv[1])),
+                };
+                self.current_ids.insert(o.id);
+                if let Some(l) = self.landmarks.get_mut(&o.id) {
+                    if !l.obs.iter().any(|x| x.t_ns == t && x.cam == cam) {
+                        l.obs.push(ob);
+                    }
+                } else {
+                    self.tracks.entry(o.id).or_default().push(ob);
+                }
+            }
+        }
+        // tracks not seen now can never be triangulated at a keyframe: drop them
+        let cur = &self.current_ids;
+        self.tracks.retain(|id, _| cur.contains(id));
+    }
+
+    fn keyframe_and_triangulate(&mut self, t: i64) {
+        let mut connected = 0usize;
+        let mut new = 0usize;
+        for id in &self.current_ids {
+            let in_cam0 = |obs: &[Obs<S>]| obs.iter().any(|o| o.t_ns == t && o.cam == 0);
+            if let Some(l) = self.landmarks.get(id) {
+                if in_cam0(&l.obs) {
+                    connected += 1;
+                }
+            } else if let Some(tr) = self.tracks.get(id)
+                && in_cam0(tr)
+            {
+                new += 1;
+            }
+        }
+        let first = self.frames.len() == 1;
+        let ratio = connected as f64 / (connected + new).max(1) as f64;
+        let take = first
+            || (ratio < self.cfg.new_kf_keypoints_thresh
+                && self.frames_after_kf > self.cfg.min_frames_after_kf)
+            || (connected < 10 && new > 0 && self.frames_after_kf > 0);
+        if !take {
+            self.frames_after_kf += 1;
+            return;
+        }
+        self.frames_after_kf = 0;
+        self.frames.get_mut(&t).unwrap().is_kf = true;
+        self.diag.count("keyframes", 1);
+        let ids: Vec<u64> = self.tracks.keys().copied().collect();
+        let mut made = 0u64;
+        for id in ids {
+            let tr = &self.tracks[&id];
+            let Some(host) = tr.iter().find(|o| o.t_ns == t && o.cam == 0).copied() else {
+                continue;
+            };
+            // the candidate with the largest baseline
+            let fh = &self.frames[&t];
+            let t_w_ch = fh.state.t_w_i * self.rig.t_i_c[0];
+            let mut best: Option<(S, Vector3<S>)> = None;
+            for o in tr {
+                if o.t_ns == t && o.cam == 0 {
+                    continue;
+                }
+                let Some(fo) = self.frames.get(&o.t_ns) else {
+                    continue;
+                };
+                let t_w_co = fo.state.t_w_i * self.rig.t_i_c[o.cam];
+                let t_ch_co = t_w_ch.inverse() * t_w_co;
+                let base = t_ch_co.t.norm();
+                if base.f64() < self.cfg.min_triangulation_dist {
+                    continue;
+                }
+                let (Some(bh), Some(bo)) = (
+                    self.rig.cams[0].unproject(&host.uv),
+                    self.rig.cams[o.cam].unproject(&o.uv),
+                ) else {
+                    continue;
+                };
+                if let Some(p) = triangulate(&bh, &bo, &t_ch_co)
+                    && best.as_ref().is_none_or(|(b, _)| base > *b)
+                {
+                    best = Some((base, p));
+                }
+            }
+            let Some((_, p_h)) = best else {
+                continue;
+            };
+            let lm = InvDistLandmark::from_point(&p_h);
+            let rho = lm.inv_dist.f64();
+            let ok = rho > 0.0 && rho < self.cfg.max_inv_dist && lm.dir.iter().all(|v| v.finite());
+            if !ok {
+                continue;
+            }
+            let tr = self.tracks.remove(&id).unwrap();
+            let mut obs = vec![host];
+            obs.extend(tr.into_iter().filter(|o| !(o.t_ns == t && o.cam == 0)));
+            self.landmarks.insert(id, Landmark::new((t, 0), lm, obs));
+            made += 1;
+        }
+        self.diag.count("landmarks_created", made);
+    }
+
+    fn weights(&self) -> VisionWeights {
+        VisionWeights {
+            sigma: self.cfg.obs_std_dev,
+            huber: self.cfg.obs_huber_thresh,
+        }
+    }
+
+    /// Linearizes the whole window at the current estimate (blocks factored in place).
+    fn linearize(&mut self) -> Result<Linearization<S>, FrameError> {
+        let order = Order::of(&self.frames, self.full_dim);
+        let w = self.weights();
+        // landmark blocks
+        self.block_ids.clear();
+        self.block_ids.extend(self.landmarks.keys().copied());
+        let nb = self.block_ids.len();
+        if self.blocks.len() < nb {
+            self.blocks.resize_with(nb, B::default);
+        }
+        self.block_ok.clear();
+        self.block_ok.resize(nb, false);
+        let (frames, landmarks, rig) = (&self.frames, &self.landmarks, &self.rig);
+        let ids = &self.block_ids;
+        let mut costs = vec![0.0f64; nb];
+        let work = |blk: &mut B, id: &u64, sc: &mut Scratch| {
+            fill_block(blk, &landmarks[id], frames, &order, rig, &w, sc)
+        };
+        match &self.pool {
+            None => {
+                let sc = &mut self.scratch[0];
+                for (((blk, id), ok), c) in self.blocks[..nb]
+                    .iter_mut()
+                    .zip(ids)
+                    .zip(self.block_ok.iter_mut())
+                    .zip(costs.iter_mut())
+                {
+                    if let Some(e) = work(blk, id, sc) {
+                        *ok = true;
+                        *c = e;
+                    }
+                }
+            }
+            Some(pool) => pool.install(|| {
+                self.blocks[..nb]
+                    .par_iter_mut()
+                    .zip(ids.par_iter())
+                    .zip(self.block_ok.par_iter_mut())
+                    .zip(costs.par_iter_mut())
+                    .for_each_init(Scratch::default, |sc, (((blk, id), ok), c)| {
+                        if let Some(e) = work(blk, id, sc) {
+                            *ok = true;
+                            *c = e;
+                        }
+                    })
+            }),
+        }
+        let mut cost: f64 = costs.iter().sum();
+        // pose factors
+        let mut pose_factors = Vec::new();
+        if !self.vo {
+            let noise = self.noise.expect("VIO has IMU noise");
+            let full: Vec<i64> = self
+                .frames
+                .iter()
+                .filter(|(_, f)| f.full)
+                .map(|(t, _)| *t)
+                .collect();
+            for w2 in full.windows(2) {
+                let (ti, tj) = (w2[0], w2[1]);
+                let Some((pre, l)) = self.preint.get(&ti) else {
+                    return Err(FrameError::Fatal(format!(
+                        "internal: no IMU factor between {ti} and {tj} ns"
+                    )));
+                };
+                let (si, sj) = (order.slot(ti).unwrap(), order.slot(tj).unwrap());
+                let f = imu_factor(
+                    pre,
+                    l,
+                    &noise,
+                    &self.gravity,
+                    &self.frames[&ti],
+                    &self.frames[&tj],
+                    [(si.offset, FULL_DIM), (sj.offset, FULL_DIM)],
+                )
+                .map_err(|e| FrameError::Fatal(e.to_string()))?;
+                cost += f.cost();
+                pose_factors.push(f);
+            }
+        }
+        if let Some(g) = &self.gauge {
+            let s = order.slot(g.t_ns).unwrap();
+            let f = gauge_factor(g, &self.frames[&g.t_ns], s.offset);
+            cost += f.cost();
+            pose_factors.push(f);
+        }
+        let prior = self.prior.as_ref().expect("prior set at the first frame");
+        if !prior.matches(&order) {
+            return Err(FrameError::Fatal(
+                "internal: the prior's frames are not the leading frames of the window".into(),
+            ));
+        }
+        let prior_delta = prior.delta(&self.frames);
+        cost += prior.cost(&self.frames);
+        Ok(Linearization {
+            order,
+            pose_factors,
+            prior_delta,
+            cost,
+        })
+    }
+
+    /// The undamped RCS `(H, b)` of a linearization.
+    fn build_rcs(&mut self, lin: &Linearization<S>) -> Result<(), FrameError> {
+        let n = lin.order.n;
+        let fatal = |e: sqrt::smoother_error::SmootherError| FrameError::Fatal(e.to_string());
+        let nb = self.block_ids.len();
+        let par = Par::rayon(self.cfg.threads.max(1));
+        if self.addjr_cols < n {
+            self.addjr_cols = n;
+            self.addjr_buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(n));
+        }
+        // only successfully factored blocks
+        let mut valid: Vec<usize> = Vec::with_capacity(nb);
+        valid.extend((0..nb).filter(|&i| self.block_ok[i]));
+        if valid.len() == nb {
+            match &self.pool {
+                None => accumulate(
+                    &self.blocks[..nb],
+                    n,
+                    &mut self.rcs_ws,
+                    &mut self.rcs,
+                    Par::Seq,
+                ),
+                Some(pool) => pool.install(|| {
+                    accumulate(&self.blocks[..nb], n, &mut self.rcs_ws, &mut self.rcs, par)
+                }),
+            }
+            .map_err(fatal)?;
+        } else {
+            // move the valid blocks to the front (kept in id order) so one slice holds them
+            let mut k = 0;
+            for &i in &valid {
+                self.blocks.swap(k, i);
+                self.block_ids.swap(k, i);
+                self.block_ok.swap(k, i);
+                k += 1;
+            }
+            self.block_ids.truncate(k);
+            self.block_ok.truncate(k);
+            match &self.pool {
+                None => accumulate(
+                    &self.blocks[..k],
+                    n,
+                    &mut self.rcs_ws,
+                    &mut self.rcs,
+                    Par::Seq,
+                ),
+                Some(pool) => pool.install(|| {
+                    accumulate(&self.blocks[..k], n, &mut self.rcs_ws, &mut self.rcs, par)
+                }),
+            }
+            .map_err(fatal)?;
+        }
+        for f in &lin.pose_factors {
+            let r = faer::MatRef::from_column_major_slice(&f.r, f.r.len(), 1);
+            self.rcs
+                .add_jr(
+                    &f.groups,
+                    f.j.as_ref(),
+                    r,
+                    MemStack::new(&mut self.addjr_buf),
+                )
+                .map_err(fatal)?;
+        }
+        let prior = self.prior.as_ref().unwrap();
+        match &prior.form {
+            PriorForm::Sqrt { j, r } => {
+                if j.nrows() > 0 {
+                    let mut re = r.clone();
+                    sqrt::marg::shift_prior(j.as_ref(), &mut re, &lin.prior_delta);
+                    let rm = faer::MatRef::from_column_major_slice(&re, re.len(), 1);
+                    self.rcs
+                        .add_jr(
+                            &[(0, prior.n())],
+                            j.as_ref(),
+                            rm,
+                            MemStack::new(&mut self.addjr_buf),
+                        )
+                        .map_err(fatal)?;
+                }
+            }
+            PriorForm::Hessian { h, b } => {
+                let mut g = b.clone();
+                for c in 0..lin.prior_delta.len() {
+                    for i in 0..g.nrows() {
+                        g[(i, 0)] += h[(i, c)] * lin.prior_delta[c];
+                    }
+                }
+                self.rcs.add_hb(0, h.as_ref(), g.as_ref()).map_err(fatal)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Model cost decrease of the pose factors and the prior for `dx`.
+    fn pose_model_decrease(&self, lin: &Linearization<S>, dx: &[S]) -> f64 {
+        let mut dec: f64 = lin.pose_factors.iter().map(|f| f.model_decrease(dx)).sum();
+        let prior = self.prior.as_ref().unwrap();
+        let np = prior.n();
+        let d = &dx[..np];
+        match &prior.form {
+            PriorForm::Sqrt { j, r } => {
+                for i in 0..j.nrows() {
+                    let mut q = 0.0;
+                    let mut r0 = r[i].f64();
+                    for c in 0..np {
+                        q += j[(i, c)].f64() * d[c].f64();
+                        r0 += j[(i, c)].f64() * lin.prior_delta[c].f64();
+                    }
+                    dec -= q * (r0 + 0.5 * q);
+                }
+            }
+            PriorForm::Hessian { h, b } => {
+                for i in 0..np {
+                    let mut hd = 0.0;
+                    let mut g = b[(i, 0)].f64();
+                    for c in 0..np {
+                        hd += h[(i, c)].f64() * d[c].f64();
+                        g += h[(i, c)].f64() * lin.prior_delta[c].f64();
+                    }
+                    dec -= d[i].f64() * (g + 0.5 * hd);
+                }
+            }
+        }
+        dec
+    }
+
+    /// Total cost at the current estimate.
+    fn cost(&self) -> f64 {
+        let w = self.weights();
+        let lm_cost = |l: &Landmark<S>| landmark_cost(l, &self.frames, &self.rig, &w);
+        let vis: f64 = match &self.pool {
+            None => self.landmarks.values().map(lm_cost).sum(),
+            Some(pool) => pool.install(|| {
+                let v: Vec<f64> = self
+                    .landmarks
+                    .values()
+                    .collect::<Vec<_>>()
+                    .par_iter()
+                    .map(|l| lm_cost(l))
+                    .collect();
+                v.iter().sum()
+            }),
+        };
+        let mut e = vis;
+        if !self.vo {
+            let noise = self.noise.unwrap();
+            let full: Vec<&Frame<S>> = self.frames.values().filter(|f| f.full).collect();
+            for w2 in full.windows(2) {
+                if let Some((pre, l)) = self.preint.get(&w2[0].state.t_ns) {
+                    let r = l * pre.residual(&w2[0].state, &w2[1].state, &self.gravity);
+                    e += 0.5 * r.iter().map(|v| v.f64() * v.f64()).sum::<f64>();
+                    if let Ok(b) = imu::BiasResidual::new(&w2[0].state, &w2[1].state, &noise) {
+                        e += 0.5 * b.weighted().iter().map(|v| v.f64() * v.f64()).sum::<f64>();
+                    }
+                }
+            }
+        }
+        if let Some(g) = &self.gauge {
+            let (rows, _, r) = g.linearize(&self.frames[&g.t_ns].state.t_w_i);
+            e += 0.5 * r[..rows].iter().map(|v| v.f64() * v.f64()).sum::<f64>();
+        }
+        e + self.prior.as_ref().unwrap().cost(&self.frames)
+    }
+
+    fn backup(&mut self) {
+        self.frames.values_mut().for_each(Frame::backup);
+        self.landmarks.values_mut().for_each(Landmark::backup);
+    }
+
+    fn restore(&mut self) {
+        self.frames.values_mut().for_each(Frame::restore);
+        self.landmarks.values_mut().for_each(Landmark::restore);
+    }
+
+    /// Levenberg–Marquardt on the RCS with Basalt's schedule (seed 001 §3.1.4, §5).
+    fn optimize(&mut self) -> Result<(), FrameError> {
+        if self.frames.len() < 2 {
+            return Ok(());
+        }
+        let mut lambda = self.cfg.lm_lambda_initial;
+        let mut nu = 2.0;
+        let mut relin = true;
+        let mut lin: Option<Linearization<S>> = None;
+        let mut dx: Vec<S> = Vec::new();
+        let mut it = 0;
+        let mut solves = 0u64;
+        let mut rejected = 0u64;
+        while it <= self.cfg.max_iterations {
+            let mut clock = StageClock::start();
+            if relin {
+                let l = self.linearize()?;
+                clock.lap(&mut self.diag, "linearize_qr");
+                self.build_rcs(&l)?;
+                clock.lap(&mut self.diag, "rcs");
+                lin = Some(l);
+                relin = false;
+            }
+            let l = lin.as_ref().unwrap();
+            let n = l.order.n;
+            dx.clear();
+            dx.resize(n, S::zero());
+            // up to 3 tries for a finite increment
+            let mut ok = false;
+            for _ in 0..3 {
+                if solve_damped(
+                    &self.rcs,
+                    S::c(lambda),
+                    S::c(self.cfg.lm_lambda_min),
+                    &mut self.solve_ws,
+                    &mut dx,
+                )
+                .is_ok()
+                {
+                    ok = true;
+                    break;
+                }
+                lambda *= nu;
+                nu *= 2.0;
+            }
+            solves += 1;
+            clock.lap(&mut self.diag, "solve");
+            if !ok {
+                self.diag.count("lm_solve_failed", 1);
+                break;
+            }
+            self.backup();
+            // back-substitution: landmark increments and model cost decrease
+            let nb = self.block_ids.len();
+            let results: Vec<Option<(Vector3<S>, S)>> = {
+                let blocks = &self.blocks[..nb];
+                let ok = &self.block_ok;
+                let bs = |(b, o): (&B, &bool)| -> Option<(Vector3<S>, S)> {
+                    if *o {
+                        b.back_substitute(&dx).ok()
+                    } else {
+                        None
+                    }
+                };
+                match &self.pool {
+                    None => blocks.iter().zip(ok.iter()).map(bs).collect(),
+                    Some(pool) => {
+                        pool.install(|| blocks.par_iter().zip(ok.par_iter()).map(bs).collect())
+                    }
+                }
+            };
+            let mut l_diff = self.pose_model_decrease(l, &dx);
+            for (i, r) in results.iter().enumerate() {
+                if let Some((dl, dec)) = r {
+                    l_diff += dec.f64();
+                    if let Some(lm) = self.landmarks.get_mut(&self.block_ids[i]) {
+                        lm.apply(dl);
+                    }
+                }
+            }
+            for s in &l.order.slots {
+                self.frames
+                    .get_mut(&s.t_ns)
+                    .unwrap()
+                    .apply(&dx[s.offset..s.offset + s.dim]);
+            }
+            clock.lap(&mut self.diag, "back_substitute");
+            let e0 = l.cost;
+            let e1 = self.cost();
+            clock.lap(&mut self.diag, "cost");
+            let rho = (e0 - e1) / l_diff;
+            let max_inc = dx.iter().fold(0.0f64, |m, v| m.max(v.f64().abs()));
+            it += 1;
+            if l_diff > 0.0 && rho > 0.0 && e1.is_finite() {
+                lambda *= (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                lambda = lambda.max(self.cfg.lm_lambda_min);
+                nu = 2.0;
+                relin = true;
+                if (e0 - e1) / e0.max(1e-300) < self.cfg.lm_rel_cost_tol
+                    || max_inc < self.cfg.lm_inc_tol
+                {
+                    break;
+                }
+            } else {
+                rejected += 1;
+                self.restore();
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > self.cfg.lm_lambda_max {
+                    break;
+                }
+            }
+        }
+        self.diag.count("lm_solves", solves);
+        self.diag.count("lm_rejected", rejected);
+        Ok(())
+    }
+
+    /// Drops observations with large residuals, landmarks behind their host or with too few
+    /// observations (Basalt's `filterOutliers`, which its VIO never calls).
+    fn remove_outliers(&mut self) {
+        let thr = self.cfg.outlier_threshold;
+        let min_obs = self.cfg.min_landmark_obs;
+        let (frames, rig) = (&self.frames, &self.rig);
+        let mut bad_obs = 0u64;
+        let mut bad_lm = 0u64;
+        let mut dead = Vec::new();
+        for (id, l) in self.landmarks.iter_mut() {
+            if l.lm.inv_dist <= S::zero() || !l.lm.dir.iter().all(|v| v.finite()) {
+                dead.push(*id);
+                bad_lm += 1;
+                continue;
+            }
+            let fh = &frames[&l.host.0];
+            let host = l.host;
+            let before = l.obs.len();
+            let mut host_bad = false;
+            l.obs.retain(|o| {
+                let ft = &frames[&o.t_ns];
+                let keep = factors::reproject_inv_dist(
+                    &l.lm,
+                    &fh.state.t_w_i,
+                    &ft.state.t_w_i,
+                    &rig.t_i_c[host.1],
+                    &rig.t_i_c[o.cam],
+                    &rig.cams[o.cam],
+                    &o.uv,
+                    true,
+                )
+                .is_some_and(|p| p.p_t.z > S::zero() && p.r.norm().f64() <= thr);
+                if !keep && o.t_ns == host.0 && o.cam == host.1 {
+                    host_bad = true;
+                }
+                keep
+            });
+            bad_obs += (before - l.obs.len()) as u64;
+            if host_bad || l.obs.len() < min_obs {
+                dead.push(*id);
+                bad_lm += 1;
+            }
+        }
+        for id in dead {
+            self.landmarks.remove(&id);
+        }
+        self.diag.count("outlier_observations", bad_obs);
+        self.diag.count("outlier_landmarks", bad_lm);
+    }
+
+    fn next_random(&mut self) -> f64 {
+        // xorshift64*: a fixed, reproducible random direction per marginalization
+        let mut x = self.rng_state;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.rng_state = x;
+        (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+
+    /// Marginalizes old states, one keyframe if there are too many, and lost landmarks into the
+    /// prior (Basalt's rule, basalt.md §3).
+    fn marginalize(&mut self) -> Result<(), FrameError> {
+        let full: Vec<i64> = self
+            .frames
+            .iter()
+            .filter(|(_, f)| f.full)
+            .map(|(t, _)| *t)
+            .collect();
+        let n_pose = self.frames.len() - full.len();
+        if !(full.len() >= self.cfg.max_states || n_pose > self.cfg.max_kfs) {
+            return Ok(());
+        }
+        let n_old = full.len().saturating_sub(self.cfg.max_states - 1);
+        let anchor = full[n_old.min(full.len() - 1)];
+        let newest = *self.frames.keys().next_back().unwrap();
+        // what happens to each frame of the marginalization problem (frames up to the anchor)
+        let mut marg_all: BTreeSet<i64> = BTreeSet::new();
+        let mut convert: BTreeSet<i64> = BTreeSet::new();
+        for &t in &full[..n_old] {
+            if self.frames[&t].is_kf {
+                convert.insert(t);
+            } else {
+                marg_all.insert(t);
+            }
+        }
+        // keyframes to drop
+        let kfs: Vec<i64> = self
+            .frames
+            .iter()
+            .filter(|(t, f)| f.is_kf && !marg_all.contains(t))
+            .map(|(t, _)| *t)
+            .collect();
+        let mut n_kf = kfs.len();
+        let mut drop_kf: BTreeSet<i64> = BTreeSet::new();
+        while n_kf > self.cfg.max_kfs {
+            let cands: Vec<i64> = kfs
+                .iter()
+                .copied()
+                .take(kfs.len().saturating_sub(2))
+                .filter(|t| *t < anchor && !drop_kf.contains(t))
+                .collect();
+            if cands.is_empty() {
+                break;
+            }
+            let pick = self.pick_keyframe(&cands, &kfs, &drop_kf, newest);
+            drop_kf.insert(pick);
+            n_kf -= 1;
+        }
+        for t in &drop_kf {
+            convert.remove(t);
+            marg_all.insert(*t);
+        }
+        // landmarks to marginalize: hosted in dropped keyframes, and lost ones
+        let lm_marg: Vec<u64> = self
+            .landmarks
+            .iter()
+            .filter(|(id, l)| {
+                drop_kf.contains(&l.host.0)
+                    || (self.cfg.marg_lost_landmarks && !self.current_ids.contains(id))
+            })
+            .map(|(id, _)| *id)
+            .collect();
+
+        // column map of the marginalization problem: marginalized dims first
+        let aom: Vec<(i64, usize)> = self
+            .frames
+            .iter()
+            .filter(|(t, _)| **t <= anchor)
+            .map(|(t, f)| (*t, if f.full { self.full_dim } else { POSE_DIM }))
+            .collect();
+        let is_marg = |t: i64, d: usize| -> bool {
+            marg_all.contains(&t) || (convert.contains(&t) && d >= POSE_DIM)
+        };
+        let mut col_of: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+        let mut n_marg = 0;
+        for &(t, dim) in &aom {
+            for d in 0..dim {
+                if is_marg(t, d) {
+                    n_marg += 1;
+                }
+            }
+        }
+        let (mut cm, mut ck) = (0, n_marg);
+        let mut kept_frames: Vec<(i64, usize)> = Vec::new();
+        for &(t, dim) in &aom {
+            let mut cols = Vec::with_capacity(dim);
+            let mut kdim = 0;
+            for d in 0..dim {
+                if is_marg(t, d) {
+                    cols.push(cm);
+                    cm += 1;
+                } else {
+                    cols.push(ck);
+                    ck += 1;
+                    kdim += 1;
+                }
+            }
+            if kdim > 0 {
+                kept_frames.push((t, kdim));
+            }
+            col_of.insert(t, cols);
+        }
+        let n_all = ck;
+        let n_keep = n_all - n_marg;
+
+        let mut clock = StageClock::start();
+        // freeze the linearization points of every frame in the problem (FEJ)
+        for &(t, _) in &aom {
+            self.frames.get_mut(&t).unwrap().set_linearized();
+        }
+        // order restricted to the problem's frames, for the landmark blocks
+        let mut sub = BTreeMap::new();
+        for &(t, _) in &aom {
+            sub.insert(t, self.frames[&t].clone());
+        }
+        let order = Order::of(&sub, self.full_dim);
+        let w = self.weights();
+        let mut mblocks: Vec<B> = Vec::new();
+        for id in &lm_marg {
+            let l = &self.landmarks[id];
+            let mut b = B::default();
+            if fill_block(
+                &mut b,
+                l,
+                &self.frames,
+                &order,
+                &self.rig,
+                &w,
+                &mut self.scratch[0],
+            )
+            .is_some()
+            {
+                mblocks.push(b);
+            }
+        }
+        // IMU factors inside the problem
+        let mut pfs: Vec<PoseFactor<S>> = Vec::new();
+        if !self.vo {
+            let noise = self.noise.unwrap();
+            let fulls: Vec<i64> = aom
+                .iter()
+                .filter(|(t, _)| self.frames[t].full)
+                .map(|(t, _)| *t)
+                .collect();
+            for w2 in fulls.windows(2) {
+                let (pre, l) = &self.preint[&w2[0]];
+                let f = imu_factor(
+                    pre,
+                    l,
+                    &noise,
+                    &self.gravity,
+                    &self.frames[&w2[0]],
+                    &self.frames[&w2[1]],
+                    [(0, FULL_DIM), (0, FULL_DIM)],
+                )
+                .map_err(|e| FrameError::Fatal(e.to_string()))?;
+                pfs.push(f);
+            }
+        }
+        let prior = self.prior.take().unwrap();
+        let prior_delta = prior.delta(&self.frames);
+        let prior_cols: Vec<usize> = prior
+            .frames
+            .iter()
+            .flat_map(|(t, dim)| col_of[t][..*dim].to_vec())
+            .collect();
+        let lm_rows: usize = mblocks.iter().map(|b| b.n_marg_rows()).sum();
+        let pf_rows: usize = pfs.iter().map(|f| f.j.nrows()).sum();
+        let prior_rows = match &prior.form {
+            PriorForm::Sqrt { j, .. } => j.nrows(),
+            PriorForm::Hessian { .. } => 0,
+        };
+        let m = lm_rows + pf_rows + prior_rows;
+        let mut a = Mat::<S>::zeros(m.max(1), n_all + 1);
+        let mut row = 0;
+        for b in &mblocks {
+            let cmap: Vec<usize> = b
+                .pose_offsets()
+                .iter()
+                .map(|&o| {
+                    let s = order.slots.iter().find(|s| s.offset == o).unwrap();
+                    col_of[&s.t_ns][0]
+                })
+                .collect();
+            b.write_marg_rows(a.as_mut(), row, &cmap)
+                .map_err(|e| FrameError::Fatal(e.to_string()))?;
+            row += b.n_marg_rows();
+        }
+        for f in &pfs {
+            let mut c = 0;
+            for &(t, _) in &f.frames {
+                let cols = &col_of[&t];
+                for k in 0..FULL_DIM {
+                    for i in 0..f.j.nrows() {
+                        a[(row + i, cols[k])] = f.j[(i, c + k)];
+                    }
+                }
+                c += FULL_DIM;
+            }
+            for i in 0..f.j.nrows() {
+                a[(row + i, n_all)] = f.r[i];
+            }
+            row += f.j.nrows();
+        }
+        if let PriorForm::Sqrt { j, r } = &prior.form {
+            let mut re = r.clone();
+            sqrt::marg::shift_prior(j.as_ref(), &mut re, &prior_delta);
+            for i in 0..j.nrows() {
+                for (c, &pc) in prior_cols.iter().enumerate() {
+                    a[(row + i, pc)] = j[(i, c)];
+                }
+                a[(row + i, n_all)] = re[i];
+            }
+        }
+        clock.lap(&mut self.diag, "marg_linearize");
+        // the new prior over the kept columns (relative to the current estimate)
+        let new_form = match self.cfg.marg {
+            MargKind::Sqrt => {
+                let req = sqrt::marg::flat_qr_marginalize_scratch::<S>(a.nrows(), n_all + 1);
+                let mut buf = MemBuffer::new(req);
+                let (p, _info) = sqrt::marg::flat_qr_marginalize(
+                    a.as_mut(),
+                    n_marg,
+                    RankThreshold::default_for::<S>(),
+                    Par::Seq,
+                    MemStack::new(&mut buf),
+                );
+                PriorForm::Sqrt { j: p.j, r: p.r }
+            }
+            MargKind::Sc | MargKind::ScLdlt => {
+                let mut hb = Mat::<S>::zeros(n_all, n_all + 1);
+                {
+                    let (h, b) = hb.as_mut().split_at_col_mut(n_all);
+                    sqrt::schur::hessian_from_stacked(a.as_ref(), h, b, Par::Seq);
+                }
+                if let PriorForm::Hessian { h, b } = &prior.form {
+                    let np = prior_cols.len();
+                    for i in 0..np {
+                        let mut g = b[(i, 0)];
+                        for c in 0..np {
+                            g += h[(i, c)] * prior_delta[c];
+                            hb[(prior_cols[i], prior_cols[c])] += h[(i, c)];
+                        }
+                        hb[(prior_cols[i], n_all)] += g;
+                    }
+                }
+                let req = sqrt::schur::schur_marginalize_scratch::<S>(n_all, n_marg);
+                let mut buf = MemBuffer::new(req);
+                let mut out = Mat::<S>::zeros(n_keep, n_keep + 1);
+                let rel_tol = S::EPSILON.f64().sqrt();
+                sqrt::schur::schur_marginalize(
+                    hb.as_ref(),
+                    n_marg,
+                    rel_tol,
+                    out.as_mut(),
+                    Par::Seq,
+                    MemStack::new(&mut buf),
+                );
+                let h = out.as_ref().get(.., ..n_keep).to_owned();
+                let b = out.as_ref().get(.., n_keep..).to_owned();
+                if self.cfg.marg == MargKind::Sc {
+                    PriorForm::Hessian { h, b }
+                } else {
+                    let p = sqrt::schur::ldlt_sqrt(h.as_ref(), b.as_ref(), rel_tol);
+                    PriorForm::Sqrt { j: p.j, r: p.r }
+                }
+            }
+        };
+        clock.lap(&mut self.diag, "marg_qr");
+        // re-anchor at the linearization points: r ← r − Jδ (b ← b − Hδ)
+        let mut delta: Vec<S> = Vec::with_capacity(n_keep);
+        for &(t, kdim) in &kept_frames {
+            let f = &self.frames[&t];
+            delta.extend(f.delta.iter().take(kdim).copied());
+        }
+        let new_form = match new_form {
+            PriorForm::Sqrt { j, mut r } => {
+                let neg: Vec<S> = delta.iter().map(|v| -*v).collect();
+                sqrt::marg::shift_prior(j.as_ref(), &mut r, &neg);
+                PriorForm::Sqrt { j, r }
+            }
+            PriorForm::Hessian { h, mut b } => {
+                for c in 0..n_keep {
+                    for i in 0..n_keep {
+                        b[(i, 0)] -= h[(i, c)] * delta[c];
+                    }
+                }
+                PriorForm::Hessian { h, b }
+            }
+        };
+        let new_prior = Prior {
+            form: new_form,
+            frames: kept_frames.clone(),
+        };
+        // update the window
+        for t in &marg_all {
+            self.frames.remove(t);
+        }
+        for t in &convert {
+            let f = self.frames.get_mut(t).unwrap();
+            f.full = false;
+        }
+        let first_full = self
+            .frames
+            .iter()
+            .find(|(_, f)| f.full)
+            .map(|(t, _)| *t)
+            .unwrap();
+        self.preint.retain(|t, _| *t >= first_full);
+        for id in &lm_marg {
+            self.landmarks.remove(id);
+        }
+        let frames = &self.frames;
+        let min_obs = self.cfg.min_landmark_obs;
+        let mut dropped = 0u64;
+        self.landmarks.retain(|_, l| {
+            l.obs.retain(|o| frames.contains_key(&o.t_ns));
+            let keep = frames.contains_key(&l.host.0) && l.obs.len() >= min_obs;
+            dropped += u64::from(!keep);
+            keep
+        });
+        self.diag
+            .count("landmarks_marginalized", lm_marg.len() as u64);
+        self.diag.count("landmarks_dropped_at_marg", dropped);
+        for tr in self.tracks.values_mut() {
+            tr.retain(|o| frames.contains_key(&o.t_ns));
+        }
+        if let Some(g) = &mut self.gauge
+            && !self.frames.contains_key(&g.t_ns)
+        {
+            let (&t0, f0) = self.frames.iter().next().unwrap();
+            g.t_ns = t0;
+            g.pose = f0.state.t_w_i;
+        }
+        // the prior must be over the leading frames, with their current dims
+        debug_assert!(new_prior.matches(&Order::of(&self.frames, self.full_dim)));
+        if self.cfg.gauge_diagnostics {
+            self.gauge_diagnostics(&new_prior, newest);
+        }
+        self.prior = Some(new_prior);
+        clock.lap(&mut self.diag, "marg_update");
+        Ok(())
+    }
+
+    fn pick_keyframe(
+        &self,
+        cands: &[i64],
+        kfs: &[i64],
+        dropped: &BTreeSet<i64>,
+        newest: i64,
+    ) -> i64 {
+        // 1. the oldest keyframe whose hosted landmarks are mostly not tracked any more
+        for &t in cands {
+            let (mut hosted, mut tracked) = (0usize, 0usize);
+            for (id, l) in &self.landmarks {
+                if l.host.0 == t {
+                    hosted += 1;
+                    tracked += usize::from(self.current_ids.contains(id));
+                }
+            }
+            if hosted == 0 || (tracked as f64) < self.cfg.kf_marg_feature_ratio * hosted as f64 {
+                return t;
+            }
+        }
+        // 2. DSO's distance score: far from the newest frame, close to the other keyframes
+        let pos = |t: i64| self.frames[&t].state.t_w_i.t.map(|v| v.f64());
+        let p_last = pos(newest);
+        let mut best = (f64::NEG_INFINITY, cands[0]);
+        for &t in cands {
+            let pi = pos(t);
+            let mut denom = 0.0;
+            for &o in kfs {
+                if o != t && !dropped.contains(&o) {
+                    denom += 1.0 / ((pi - pos(o)).norm() + 1e-5);
+                }
+            }
+            let score = (pi - p_last).norm().sqrt() * denom;
+            if score > best.0 {
+                best = (score, t);
+            }
+        }
+        best.1
+    }
+
+    /// Seed 001 §5.2: prior cost change along the gauge directions and the smallest eigenvalue
+    /// of `H_m`, in f64.
+    fn gauge_diagnostics(&mut self, prior: &Prior<S>, t_ns: i64) {
+        let dirs = gauge_directions(&prior.frames, &self.frames);
+        let n = prior.n();
+        let mut rnd: Vec<f64> = (0..n).map(|_| self.next_random()).collect();
+        let nr = rnd.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
+        rnd.iter_mut().for_each(|v| *v /= nr);
+        let (de, min_eig) = match &prior.form {
+            PriorForm::Sqrt { j, r } => {
+                let f = |d: &[f64]| sqrt::gauge::cost_change_sqrt(j.as_ref(), r, d);
+                let de: Vec<f64> = dirs.iter().map(|d| f(d)).collect();
+                ((de, f(&rnd)), sqrt::gauge::min_eigenvalue_jtj(j.as_ref()))
+            }
+            PriorForm::Hessian { h, b } => {
+                let f = |d: &[f64]| sqrt::gauge::cost_change_hessian(h.as_ref(), b.as_ref(), d);
+                let de: Vec<f64> = dirs.iter().map(|d| f(d)).collect();
+                ((de, f(&rnd)), sqrt::gauge::min_eigenvalue(h.as_ref()))
+            }
+        };
+        let ((d, random), min_eig) = (de, min_eig);
+        self.diag.gauge.push(GaugeEntry {
+            t_ns,
+            de: GaugeDeltas {
+                x: d[0],
+                y: d[1],
+                z: d[2],
+                roll: d[3],
+                pitch: d[4],
+                yaw: d[5],
+                random,
+            },
+            min_eig,
+        });
+    }
+
+    /// Number of landmarks and frames (for tests).
+    pub fn sizes(&self) -> (usize, usize) {
+        (self.landmarks.len(), self.frames.len())
+    }
+
+    /// The marginalization prior's `(J, r)` when it is in square-root form (tests).
+    pub fn sqrt_prior(&self) -> Option<(&Mat<S>, &[S])> {
+        match &self.prior.as_ref()?.form {
+            PriorForm::Sqrt { j, r } => Some((j, r)),
+            _ => None,
+        }
+    }
+
+    /// Current states of the window (tests).
+    pub fn states(&self) -> Vec<NavState<S>> {
+        self.frames.values().map(|f| f.state).collect()
+    }
+
+    /// `a ⊟ b` re-exported for tests.
+    pub fn minus(a: &NavState<S>, b: &NavState<S>) -> nalgebra::SVector<S, 15> {
+        nav_minus(a, b)
+    }
+}
+
+/// The rotation taking unit vector `a` onto unit vector `b`.
+fn rotation_between(a: &Vector3<f64>, b: &Vector3<f64>) -> SO3<f64> {
+    let c = a.cross(b);
+    let s = c.norm();
+    let d = a.dot(b);
+    if s < 1e-12 {
+        if d > 0.0 {
+            return SO3::identity();
+        }
+        let axis = if a.x.abs() < 0.9 {
+            a.cross(&Vector3::x()).normalize()
+        } else {
+            a.cross(&Vector3::y()).normalize()
+        };
+        return SO3::exp(&(axis * std::f64::consts::PI));
+    }
+    SO3::exp(&(c / s * s.atan2(d)))
+}
+
+#[cfg(test)]
+mod tests;
