@@ -88,6 +88,10 @@ pub struct RunArgs {
     /// Write the JSON run report.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
+    /// Write plots (PNG and SVG) into this folder: trajectory and errors against ground truth,
+    /// and the smoother's gauge diagnostics.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
     /// No progress output.
     #[arg(long)]
     pub quiet: bool,
@@ -382,7 +386,79 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             .map_err(|e| CliError::Msg(format!("{}: {e}", p.display())))?;
         println!("report written to {}", p.display());
     }
+    if let Some(dir) = &a.plot {
+        let mut files = Vec::new();
+        if let Some((g, _)) = &gt {
+            let traj = backend::report::estimates_trajectory(&out.estimates);
+            let opt = eval::EvalOptions {
+                align: cfg.run.align,
+                ..Default::default()
+            };
+            let ev = eval::evaluate(g, &traj, &opt).map_err(CliError::msg)?;
+            files.extend(eval::plot::write_plots(&ev, dir).map_err(CliError::msg)?);
+        }
+        let d = backend.diagnostics();
+        if !d.gauge.is_empty() {
+            files.extend(gauge_plot(
+                d,
+                dir,
+                &format!("{} {}", report.variant, S::NAME),
+            )?);
+        }
+        println!("{} plot files written to {}", files.len(), dir.display());
+    }
     Ok(())
+}
+
+/// The gauge diagnostics over time (seed 001 Figs. 1 and 4): log10 |ΔE_m| per perturbation
+/// direction and the smallest eigenvalue of the prior's Hessian.
+fn gauge_plot(
+    d: &backend::Diagnostics,
+    dir: &Path,
+    what: &str,
+) -> Result<Vec<std::path::PathBuf>, CliError> {
+    let t0 = d.gauge[0].t_ns;
+    let t = |ns: i64| (ns - t0) as f64 * 1e-9;
+    let lg = |v: f64| v.abs().max(1e-30).log10();
+    type Pick = fn(&backend::GaugeEntry) -> f64;
+    let dirs: [(&str, Pick); 7] = [
+        ("x", |g| g.de.x),
+        ("y", |g| g.de.y),
+        ("z", |g| g.de.z),
+        ("roll", |g| g.de.roll),
+        ("pitch", |g| g.de.pitch),
+        ("yaw", |g| g.de.yaw),
+        ("random", |g| g.de.random),
+    ];
+    let series = dirs
+        .iter()
+        .map(|(n, f)| (*n, d.gauge.iter().map(|g| (t(g.t_ns), lg(f(g)))).collect()))
+        .collect();
+    let title1 =
+        format!("Prior cost change for unit perturbations of the linearization point ({what})");
+    let title2 = format!("Smallest eigenvalue of the prior Hessian H_m = J_m^T J_m ({what})");
+    let sign_log = |v: f64| v.signum() * (1.0 + v.abs() / 1e-12).log10();
+    let panels = [
+        eval::plot::Panel {
+            title: &title1,
+            xlabel: "time [s]",
+            ylabel: "log10 |dE_m| [-]",
+            series,
+        },
+        eval::plot::Panel {
+            title: &title2,
+            xlabel: "time [s]",
+            ylabel: "sign(s) log10(1 + |s|/1e-12)",
+            series: vec![(
+                "sigma_min",
+                d.gauge
+                    .iter()
+                    .map(|g| (t(g.t_ns), sign_log(g.min_eig)))
+                    .collect(),
+            )],
+        },
+    ];
+    eval::plot::write_series(&dir.join("gauge"), &panels).map_err(CliError::msg)
 }
 
 #[cfg(test)]

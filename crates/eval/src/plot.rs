@@ -311,3 +311,70 @@ pub fn write_plots(ev: &Evaluation, dir: &Path) -> Result<Vec<PathBuf>, EvalErro
     }
     Ok(out)
 }
+
+const SERIES_COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// One panel of [`write_series`]: a title, the y-axis label and named `(x, y)` series.
+pub struct Panel<'a> {
+    /// Panel title.
+    pub title: &'a str,
+    /// x-axis label (with units).
+    pub xlabel: &'a str,
+    /// y-axis label (with units).
+    pub ylabel: &'a str,
+    /// Named series.
+    pub series: Vec<(&'a str, Vec<(f64, f64)>)>,
+}
+
+fn draw_panels<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    panels: &[Panel<'_>],
+) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    for (p, area) in panels.iter().zip(&areas) {
+        let lines: Vec<Line<'_>> = p
+            .series
+            .iter()
+            .enumerate()
+            .map(|(k, (label, pts))| Line {
+                label,
+                color: SERIES_COLORS[k % SERIES_COLORS.len()],
+                pts: pts.clone(),
+            })
+            .collect();
+        chart(
+            area, p.title, p.xlabel, p.ylabel, &lines, None, false, false,
+        )?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes panels of time series stacked vertically as `<stem>.png` and `<stem>.svg` (e.g. the
+/// smoother's gauge diagnostics: log10 |ΔE| per direction and the prior's smallest eigenvalue
+/// over time); returns the files written.
+pub fn write_series(stem: &Path, panels: &[Panel<'_>]) -> Result<Vec<PathBuf>, EvalError> {
+    register_font();
+    if let Some(d) = stem.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d)
+            .map_err(|e| EvalError::Output(format!("{}: {e}", d.display())))?;
+    }
+    let size = (1400, 450 * panels.len().max(1) as u32);
+    let fail = |p: &Path, m: String| EvalError::Output(format!("{}: {m}", p.display()));
+    let png = stem.with_extension("png");
+    draw_panels(&BitMapBackend::new(&png, size).into_drawing_area(), panels)
+        .map_err(|m| fail(&png, m))?;
+    let svg = stem.with_extension("svg");
+    draw_panels(&SVGBackend::new(&svg, size).into_drawing_area(), panels)
+        .map_err(|m| fail(&svg, m))?;
+    Ok(vec![png, svg])
+}

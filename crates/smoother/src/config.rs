@@ -69,7 +69,9 @@ pub struct SmootherConfig {
     pub init_bg_weight: f64,
     /// Marginalize landmarks not seen in the newest frame.
     pub marg_lost_landmarks: bool,
-    /// After optimization, observations whose residual exceeds this many σ are removed.
+    /// After optimization, observations whose pixel residual exceeds this are removed, px
+    /// (Basalt: 3, dead in its code; measured here: 3 px removes genuine 3σ inliers and costs
+    /// 25 % ATE on udel_gore_stereo, 6 px removes only gross outliers).
     pub outlier_threshold: f64,
     /// A landmark is kept only with at least this many observations.
     pub min_landmark_obs: usize,
@@ -104,7 +106,7 @@ impl Default for SmootherConfig {
             init_ba_weight: 10.0,
             init_bg_weight: 100.0,
             marg_lost_landmarks: true,
-            outlier_threshold: 3.0,
+            outlier_threshold: 6.0,
             min_landmark_obs: 2,
             max_inv_dist: 3.0,
             threads: 1,
