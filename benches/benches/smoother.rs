@@ -72,10 +72,18 @@ fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) 
     let p95_ms = ms[(ms.len() * 95 / 100).min(ms.len() - 1)];
     let d = sm.diagnostics();
     let per = |k: &str| d.stages.get(k).map(|s| s.total_ms / frames).unwrap_or(0.0);
-    let opt_ms = ["linearize_qr", "rcs", "solve", "back_substitute", "cost"]
-        .iter()
-        .map(|k| per(k))
-        .sum();
+    let opt_ms = [
+        "linearize",
+        "nullspace_qr",
+        "factors",
+        "rcs",
+        "solve",
+        "back_substitute",
+        "cost",
+    ]
+    .iter()
+    .map(|k| per(k))
+    .sum();
     let marg_ms = per("marginalize");
     Row {
         name,

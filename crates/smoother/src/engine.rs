@@ -193,8 +193,15 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let mut clock = StageClock::start();
         self.remove_outliers();
         clock.lap(&mut self.diag, "outliers");
-        self.marginalize()?;
+        let marginalized = self.marginalize()?;
         clock.lap(&mut self.diag, "marginalize");
+        if marginalized && self.cfg.gauge_diagnostics {
+            // diagnostics, in f64 whatever the run precision; timed apart from the estimator
+            let prior = self.prior.take().unwrap();
+            self.gauge_diagnostics(&prior, t);
+            self.prior = Some(prior);
+            clock.lap(&mut self.diag, "gauge_diagnostics");
+        }
         let s = self.frames[&t].state;
         if !(s.t_w_i.t.iter().chain(s.vel_w.iter()).all(|v| v.finite())) {
             return Err(FrameError::Fatal(format!(
@@ -494,9 +501,12 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let work = |blk: &mut B, id: &u64, sc: &mut Scratch| {
             fill_block(blk, &landmarks[id], frames, &order, rig, &w, sc)
         };
+        let t_lin = std::time::Instant::now();
+        let mut factor_s = 0.0;
         match &self.pool {
             None => {
                 let sc = &mut self.scratch[0];
+                sc.factor_s = 0.0;
                 for (((blk, id), ok), c) in self.blocks[..nb]
                     .iter_mut()
                     .zip(ids)
@@ -508,6 +518,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                         *c = e;
                     }
                 }
+                factor_s = sc.factor_s;
             }
             Some(pool) => pool.install(|| {
                 self.blocks[..nb]
@@ -523,6 +534,17 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                     })
             }),
         }
+        // split the landmark pass into filling (linearize) and elimination (nullspace QR or
+        // Schur factor); with worker threads the elimination share is not measured
+        let wall = t_lin.elapsed().as_secs_f64();
+        let f = if self.pool.is_none() {
+            (factor_s / wall.max(1e-12)).min(1.0)
+        } else {
+            0.0
+        };
+        self.diag.add_stage("linearize", 1e3 * wall * (1.0 - f));
+        self.diag.add_stage("nullspace_qr", 1e3 * wall * f);
+        let t_pose = std::time::Instant::now();
         let mut cost: f64 = costs.iter().sum();
         // pose factors
         let mut pose_factors = Vec::new();
@@ -570,6 +592,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         let prior_delta = prior.delta(&self.frames);
         cost += prior.cost(&self.frames);
+        self.diag
+            .add_stage("imu_prior_factors", 1e3 * t_pose.elapsed().as_secs_f64());
         Ok(Linearization {
             order,
             pose_factors,
@@ -769,7 +793,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             let mut clock = StageClock::start();
             if relin {
                 let l = self.linearize()?;
-                clock.lap(&mut self.diag, "linearize_qr");
+                clock.reset();
                 self.build_rcs(&l)?;
                 clock.lap(&mut self.diag, "rcs");
                 lin = Some(l);
@@ -932,7 +956,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
 
     /// Marginalizes old states, one keyframe if there are too many, and lost landmarks into the
     /// prior (Basalt's rule, basalt.md §3).
-    fn marginalize(&mut self) -> Result<(), FrameError> {
+    fn marginalize(&mut self) -> Result<bool, FrameError> {
         let full: Vec<i64> = self
             .frames
             .iter()
@@ -941,7 +965,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             .collect();
         let n_pose = self.frames.len() - full.len();
         if !(full.len() >= self.cfg.max_states || n_pose > self.cfg.max_kfs) {
-            return Ok(());
+            return Ok(false);
         }
         let n_old = full.len().saturating_sub(self.cfg.max_states - 1);
         let anchor = full[n_old.min(full.len() - 1)];
@@ -1267,12 +1291,9 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         // the prior must be over the leading frames, with their current dims
         debug_assert!(new_prior.matches(&Order::of(&self.frames, self.full_dim)));
-        if self.cfg.gauge_diagnostics {
-            self.gauge_diagnostics(&new_prior, newest);
-        }
         self.prior = Some(new_prior);
         clock.lap(&mut self.diag, "marg_update");
-        Ok(())
+        Ok(true)
     }
 
     fn pick_keyframe(

@@ -282,14 +282,18 @@ pub fn fill_block<S: SqrtScalar, B: LandmarkLinearization<S>>(
         scratch.cap_obs = rows.len().next_power_of_two().max(64);
         scratch.buf = MemBuffer::new(B::factor_scratch(scratch.cap_obs));
     }
-    blk.factor(MemStack::new(&mut scratch.buf)).ok()?;
-    Some(cost)
+    let t0 = std::time::Instant::now();
+    let ok = blk.factor(MemStack::new(&mut scratch.buf)).is_ok();
+    scratch.factor_s += t0.elapsed().as_secs_f64();
+    ok.then_some(cost)
 }
 
 /// Factorization scratch of one worker, grown to the largest landmark seen (then reused).
 pub struct Scratch {
     buf: MemBuffer,
     cap_obs: usize,
+    /// Time spent in `factor` (landmark elimination) since the last reset, s.
+    pub factor_s: f64,
 }
 
 impl Default for Scratch {
@@ -297,6 +301,7 @@ impl Default for Scratch {
         Self {
             buf: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
             cap_obs: 0,
+            factor_s: 0.0,
         }
     }
 }
