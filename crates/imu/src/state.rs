@@ -46,6 +46,23 @@ impl<S: Scalar> NavState<S> {
         }
     }
 
+    /// `self ⊟ other`: the tangent `d` with `other.boxplus(d) == self` (`δp = p − p₀`,
+    /// `δφ = log(R R₀ᵀ)`, the rest differences).
+    pub fn boxminus(&self, other: &Self) -> SVector<S, 15> {
+        let mut d = SVector::<S, 15>::zeros();
+        d.fixed_rows_mut::<3>(0)
+            .copy_from(&(self.t_w_i.t - other.t_w_i.t));
+        d.fixed_rows_mut::<3>(3)
+            .copy_from(&(self.t_w_i.r * other.t_w_i.r.inverse()).log());
+        d.fixed_rows_mut::<3>(6)
+            .copy_from(&(self.vel_w - other.vel_w));
+        d.fixed_rows_mut::<3>(9)
+            .copy_from(&(self.bias_gyro - other.bias_gyro));
+        d.fixed_rows_mut::<3>(12)
+            .copy_from(&(self.bias_accel - other.bias_accel));
+        d
+    }
+
     /// Casts to another scalar type.
     pub fn cast<T: Scalar>(&self) -> NavState<T> {
         let c = |v: &Vector3<S>| v.map(|x| T::c(x.f64()));

@@ -121,19 +121,6 @@ mod tests {
     use geometry::SE3;
     use nalgebra::SVector;
 
-    fn boxminus(a: &NavState<f64>, b: &NavState<f64>) -> SVector<f64, 15> {
-        let mut d = SVector::<f64, 15>::zeros();
-        d.fixed_rows_mut::<3>(0).copy_from(&(a.t_w_i.t - b.t_w_i.t));
-        d.fixed_rows_mut::<3>(3)
-            .copy_from(&(a.t_w_i.r * b.t_w_i.r.inverse()).log());
-        d.fixed_rows_mut::<3>(6).copy_from(&(a.vel_w - b.vel_w));
-        d.fixed_rows_mut::<3>(9)
-            .copy_from(&(a.bias_gyro - b.bias_gyro));
-        d.fixed_rows_mut::<3>(12)
-            .copy_from(&(a.bias_accel - b.bias_accel));
-        d
-    }
-
     #[test]
     fn phi_matches_finite_differences() {
         let bg = Vector3::new(0.01, -0.02, 0.015);
@@ -153,7 +140,7 @@ mod tests {
             d[k] = h;
             let plus = pre.predict(&s_i.boxplus(&d), &g);
             let minus = pre.predict(&s_i.boxplus(&(-d)), &g);
-            let num = (boxminus(&plus, &base) - boxminus(&minus, &base)) / (2.0 * h);
+            let num = (plus.boxminus(&base) - minus.boxminus(&base)) / (2.0 * h);
             let col = tr.phi.column(k).into_owned();
             worst = worst.max((num - col).norm() / (1.0 + col.norm()));
         }
@@ -164,7 +151,7 @@ mod tests {
         assert!((0..15).all(|j| (j + 1..15).all(|i| w[(i, j)] == 0.0)));
         // the prediction of the true state is close to the truth (sanity of the frame)
         let s_j = test_traj::state(t1, &bg, &ba);
-        let e = boxminus(&base, &s_j);
+        let e = base.boxminus(&s_j);
         assert!(e.norm() < 1e-3, "{e}");
         let _ = SE3::<f64>::identity();
     }

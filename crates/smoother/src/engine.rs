@@ -8,7 +8,7 @@ use crate::problem::{
     gauge_factor, imu_factor, landmark_cost,
 };
 use crate::triangulate::triangulate;
-use crate::window::{FULL_DIM, Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM, nav_minus};
+use crate::window::{FULL_DIM, Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM};
 use backend::{Diagnostics, GaugeDeltas, GaugeEntry, GroundTruth, StageClock};
 use factors::InvDistLandmark;
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -148,11 +148,6 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         self.imu_buf.push(*s);
         Ok(())
-    }
-
-    /// The newest state.
-    pub fn newest(&self) -> Option<&NavState<S>> {
-        self.frames.values().next_back().map(|f| &f.state)
     }
 
     /// Processes one frame; returns the newest state.
@@ -612,48 +607,24 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             self.addjr_cols = n;
             self.addjr_buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(n));
         }
-        // only successfully factored blocks
-        let mut valid: Vec<usize> = Vec::with_capacity(nb);
-        valid.extend((0..nb).filter(|&i| self.block_ok[i]));
-        if valid.len() == nb {
-            match &self.pool {
-                None => accumulate(
-                    &self.blocks[..nb],
-                    n,
-                    &mut self.rcs_ws,
-                    &mut self.rcs,
-                    Par::Seq,
-                ),
-                Some(pool) => pool.install(|| {
-                    accumulate(&self.blocks[..nb], n, &mut self.rcs_ws, &mut self.rcs, par)
-                }),
-            }
-            .map_err(fatal)?;
-        } else {
-            // move the valid blocks to the front (kept in id order) so one slice holds them
-            let mut k = 0;
-            for &i in &valid {
+        // keep only successfully factored blocks, compacted to the front in id order
+        let mut k = 0;
+        for i in 0..nb {
+            if self.block_ok[i] {
                 self.blocks.swap(k, i);
                 self.block_ids.swap(k, i);
                 self.block_ok.swap(k, i);
                 k += 1;
             }
-            self.block_ids.truncate(k);
-            self.block_ok.truncate(k);
-            match &self.pool {
-                None => accumulate(
-                    &self.blocks[..k],
-                    n,
-                    &mut self.rcs_ws,
-                    &mut self.rcs,
-                    Par::Seq,
-                ),
-                Some(pool) => pool.install(|| {
-                    accumulate(&self.blocks[..k], n, &mut self.rcs_ws, &mut self.rcs, par)
-                }),
-            }
-            .map_err(fatal)?;
         }
+        self.block_ids.truncate(k);
+        self.block_ok.truncate(k);
+        let (blocks, ws, rcs) = (&self.blocks[..k], &mut self.rcs_ws, &mut self.rcs);
+        match &self.pool {
+            None => accumulate(blocks, n, ws, rcs, Par::Seq),
+            Some(pool) => pool.install(|| accumulate(blocks, n, ws, rcs, par)),
+        }
+        .map_err(fatal)?;
         for f in &lin.pose_factors {
             let r = faer::MatRef::from_column_major_slice(&f.r, f.r.len(), 1);
             self.rcs
@@ -1066,11 +1037,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             self.frames.get_mut(&t).unwrap().set_linearized();
         }
         // order restricted to the problem's frames, for the landmark blocks
-        let mut sub = BTreeMap::new();
-        for &(t, _) in &aom {
-            sub.insert(t, self.frames[&t].clone());
-        }
-        let order = Order::of(&sub, self.full_dim);
+        let order = Order::from_dims(&aom);
         let w = self.weights();
         let mut mblocks: Vec<B> = Vec::new();
         for id in &lm_marg {
@@ -1372,27 +1339,12 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         });
     }
 
-    /// Number of landmarks and frames (for tests).
-    pub fn sizes(&self) -> (usize, usize) {
-        (self.landmarks.len(), self.frames.len())
-    }
-
     /// The marginalization prior's `(J, r)` when it is in square-root form (tests).
     pub fn sqrt_prior(&self) -> Option<(&Mat<S>, &[S])> {
         match &self.prior.as_ref()?.form {
             PriorForm::Sqrt { j, r } => Some((j, r)),
             _ => None,
         }
-    }
-
-    /// Current states of the window (tests).
-    pub fn states(&self) -> Vec<NavState<S>> {
-        self.frames.values().map(|f| f.state).collect()
-    }
-
-    /// `a ⊟ b` re-exported for tests.
-    pub fn minus(a: &NavState<S>, b: &NavState<S>) -> nalgebra::SVector<S, 15> {
-        nav_minus(a, b)
     }
 }
 

@@ -13,21 +13,6 @@ pub const FULL_DIM: usize = 15;
 /// Dimension of a pose.
 pub const POSE_DIM: usize = 6;
 
-/// `a ⊟ b` in the [`NavState::boxplus`] tangent: `δp = p_a − p_b`, `δφ = log(R_a R_bᵀ)`, the rest
-/// differences, so that `b ⊞ (a ⊟ b) = a`.
-pub fn nav_minus<S: SqrtScalar>(a: &NavState<S>, b: &NavState<S>) -> SVector<S, 15> {
-    let mut d = SVector::<S, 15>::zeros();
-    d.fixed_rows_mut::<3>(0).copy_from(&(a.t_w_i.t - b.t_w_i.t));
-    d.fixed_rows_mut::<3>(3)
-        .copy_from(&(a.t_w_i.r * b.t_w_i.r.inverse()).log());
-    d.fixed_rows_mut::<3>(6).copy_from(&(a.vel_w - b.vel_w));
-    d.fixed_rows_mut::<3>(9)
-        .copy_from(&(a.bias_gyro - b.bias_gyro));
-    d.fixed_rows_mut::<3>(12)
-        .copy_from(&(a.bias_accel - b.bias_accel));
-    d
-}
-
 /// One frame in the window.
 #[derive(Clone, Debug)]
 pub struct Frame<S: SqrtScalar> {
@@ -171,11 +156,18 @@ pub struct Order {
 impl Order {
     /// The order of `frames` (pose-only frames are 6 columns, full frames `full_dim`).
     pub fn of<S: SqrtScalar>(frames: &BTreeMap<i64, Frame<S>>, full_dim: usize) -> Self {
+        let dims: Vec<(i64, usize)> = frames
+            .iter()
+            .map(|(&t, f)| (t, if f.full { full_dim } else { POSE_DIM }))
+            .collect();
+        Self::from_dims(&dims)
+    }
+    /// The order of `(t_ns, dim)` frames given in column order.
+    pub fn from_dims(frames: &[(i64, usize)]) -> Self {
         let mut o = Order::default();
-        for (&t, f) in frames {
-            let dim = if f.full { full_dim } else { POSE_DIM };
+        for &(t_ns, dim) in frames {
             o.slots.push(Slot {
-                t_ns: t,
+                t_ns,
                 offset: o.n,
                 dim,
             });
