@@ -64,13 +64,22 @@ pub struct Diagnostics {
 impl Diagnostics {
     /// Adds `ms` to stage `name`.
     pub fn add_stage(&mut self, name: &str, ms: f64) {
-        let s = self.stages.entry(name.to_string()).or_default();
+        // look up before inserting: the per-frame path allocates a key only the first time
+        let s = match self.stages.get_mut(name) {
+            Some(s) => s,
+            None => self.stages.entry(name.to_string()).or_default(),
+        };
         s.total_ms += ms;
         s.count += 1;
     }
     /// Adds `n` to counter `name`.
     pub fn count(&mut self, name: &str, n: u64) {
-        *self.counters.entry(name.to_string()).or_default() += n;
+        match self.counters.get_mut(name) {
+            Some(c) => *c += n,
+            None => {
+                self.counters.insert(name.to_string(), n);
+            }
+        }
     }
     /// Appends `(t_ns, v)` to series `name`.
     pub fn push_series(&mut self, name: &str, t_ns: i64, v: f64) {

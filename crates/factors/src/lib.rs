@@ -21,7 +21,8 @@ pub use imu_factor::{ImuFactor, imu_factor, imu_factor_with_sqrt_info};
 pub use loss::Loss;
 pub use prior::{BiasPrior, PosYawPrior, PosePrior, PriorResidual};
 pub use reproj::{
-    InvDistLandmark, ReprojGlobal, ReprojInvDist, ReprojInvDistCalib, reproject_global,
-    reproject_inv_dist, reproject_inv_dist_calib,
+    InvDistLandmark, InvDistPair, ReprojGlobal, ReprojInvDist, ReprojInvDistCalib,
+    reproject_global, reproject_inv_dist, reproject_inv_dist_calib, reproject_inv_dist_pair,
+    reproject_inv_dist_pair_residual, reproject_inv_dist_residual,
 };
 pub use time_offset::time_offset_jacobian;

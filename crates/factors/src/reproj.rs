@@ -159,11 +159,125 @@ fn inv_dist_core<S: Scalar>(
     })
 }
 
+/// The landmark-independent part of an inverse-distance reprojection from host camera `ch`
+/// of IMU pose `T_w_ih` into target camera `ct` of IMU pose `T_w_it` (Basalt computes its
+/// relative pose once per host–target pair the same way): with it, a reprojection is
+/// `p_t = R_ct_ch·b + t_ct_ch·ρ` and a few 2×3 products per observation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InvDistPair<S: Scalar> {
+    /// `R_ct_i·R_w_itᵀ`.
+    r_ct_w: Matrix3<S>,
+    /// `R_w_ih·R_i_ch`.
+    r_w_ch: Matrix3<S>,
+    /// `R_w_ih·t_i_ch`.
+    r_wh_tich: Vector3<S>,
+    /// `p_w_ih − p_w_it`.
+    dp: Vector3<S>,
+    /// `R_ct_w·R_w_ch`, the host-camera to target-camera rotation.
+    r_ct_ch: Matrix3<S>,
+    /// `R_ct_w·(R_w_ih·t_i_ch + p_w_ih − p_w_it) − R_ct_i·t_i_ct` (= ∂p_t/∂ρ).
+    t_ct_ch: Vector3<S>,
+}
+
+impl<S: Scalar> Default for InvDistPair<S> {
+    fn default() -> Self {
+        Self {
+            r_ct_w: Matrix3::zeros(),
+            r_w_ch: Matrix3::zeros(),
+            r_wh_tich: Vector3::zeros(),
+            dp: Vector3::zeros(),
+            r_ct_ch: Matrix3::zeros(),
+            t_ct_ch: Vector3::zeros(),
+        }
+    }
+}
+
+impl<S: Scalar> InvDistPair<S> {
+    /// The pair for host IMU pose `t_w_ih`, target IMU pose `t_w_it` and the extrinsics.
+    pub fn new(t_w_ih: &SE3<S>, t_w_it: &SE3<S>, t_i_ch: &SE3<S>, t_i_ct: &SE3<S>) -> Self {
+        let r_wh = t_w_ih.r.matrix();
+        let r_ct_i = t_i_ct.r.matrix().transpose();
+        let r_ct_w: Matrix3<S> = r_ct_i * t_w_it.r.matrix().transpose();
+        let r_w_ch: Matrix3<S> = r_wh * t_i_ch.r.matrix();
+        let r_wh_tich = r_wh * t_i_ch.t;
+        let dp = t_w_ih.t - t_w_it.t;
+        Self {
+            r_ct_w,
+            r_w_ch,
+            r_wh_tich,
+            dp,
+            r_ct_ch: r_ct_w * r_w_ch,
+            t_ct_ch: r_ct_w * (r_wh_tich + dp) - r_ct_i * t_i_ct.t,
+        }
+    }
+}
+
+/// [`reproject_inv_dist`] over a precomputed [`InvDistPair`]; `pose_jacobians = false` leaves
+/// `d_host`, `d_target` zero (same frame, or a caller taking them at first estimates).
+pub fn reproject_inv_dist_pair<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    pair: &InvDistPair<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+    pose_jacobians: bool,
+) -> Option<ReprojInvDist<S>> {
+    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let rho = lm.inv_dist;
+    let p_t = pair.r_ct_ch * b + pair.t_ct_ch * rho;
+    let (uv, j_p, _) = cam_t.project_with_jacobians_fixed(&p_t)?;
+    let r = uv - z;
+    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
+    d_lm.fixed_view_mut::<2, 2>(0, 0)
+        .copy_from(&(j_p * (pair.r_ct_ch * db_da)));
+    d_lm.set_column(2, &(j_p * pair.t_ct_ch));
+    let mut d_host = SMatrix::<S, 2, 6>::zeros();
+    let mut d_target = SMatrix::<S, 2, 6>::zeros();
+    if pose_jacobians {
+        // X → X + ρδp_h − [R_w_ih q]×δφ_h ;  Y = X − p_w_it ρ, R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)
+        let jw: Matrix2x3<S> = j_p * pair.r_ct_w;
+        let rq = pair.r_w_ch * b + pair.r_wh_tich * rho;
+        let y = rq + pair.dp * rho;
+        let jp = jw * rho;
+        d_host.fixed_view_mut::<2, 3>(0, 0).copy_from(&jp);
+        d_host
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(-jw * SO3::hat(&rq)));
+        d_target.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-jp));
+        d_target
+            .fixed_view_mut::<2, 3>(0, 3)
+            .copy_from(&(jw * SO3::hat(&y)));
+    }
+    let ok = all_finite(&r) && all_finite(&d_lm) && all_finite(&d_host) && all_finite(&d_target);
+    ok.then_some(ReprojInvDist {
+        r,
+        d_host,
+        d_target,
+        d_lm,
+        p_t,
+    })
+}
+
+/// The residual `π(p_t) − z` and `p_t` over a precomputed [`InvDistPair`], without any
+/// Jacobian (cost evaluation and outlier tests).
+pub fn reproject_inv_dist_pair_residual<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    pair: &InvDistPair<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+) -> Option<(Vector2<S>, Vector3<S>)> {
+    let b = camera::stereographic_unproject(&lm.dir);
+    let p_t = pair.r_ct_ch * b + pair.t_ct_ch * lm.inv_dist;
+    let r = cam_t.project(&p_t)? - z;
+    all_finite(&r).then_some((r, p_t))
+}
+
 /// Reprojects `lm` (hosted in camera `ch` of IMU pose `t_w_ih`) into camera `ct` of IMU pose
 /// `t_w_it`, observed at pixel `z`. `t_i_ch`, `t_i_ct` are the extrinsics. Returns `None` when
 /// the projection is invalid (behind the camera, outside the model's domain). With
 /// `same_frame` the pose Jacobians are returned as exact zeros (host and target columns are
-/// the same slot and cancel analytically).
+/// the same slot and cancel analytically). The pose position Jacobians of host and target are
+/// exact negatives of each other, so a global translation stays an exact null direction in any
+/// precision.
 #[allow(clippy::too_many_arguments)]
 pub fn reproject_inv_dist<S: Scalar>(
     lm: &InvDistLandmark<S>,
@@ -175,7 +289,22 @@ pub fn reproject_inv_dist<S: Scalar>(
     z: &Vector2<S>,
     same_frame: bool,
 ) -> Option<ReprojInvDist<S>> {
-    inv_dist_core(lm, t_w_ih, t_w_it, t_i_ch, t_i_ct, cam_t, z, same_frame).map(|c| c.base)
+    let pair = InvDistPair::new(t_w_ih, t_w_it, t_i_ch, t_i_ct);
+    reproject_inv_dist_pair(lm, &pair, cam_t, z, !same_frame)
+}
+
+/// The residual `π(p_t) − z` and `p_t` of [`reproject_inv_dist`] without any Jacobian.
+pub fn reproject_inv_dist_residual<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    t_w_ih: &SE3<S>,
+    t_w_it: &SE3<S>,
+    t_i_ch: &SE3<S>,
+    t_i_ct: &SE3<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+) -> Option<(Vector2<S>, Vector3<S>)> {
+    let pair = InvDistPair::new(t_w_ih, t_w_it, t_i_ch, t_i_ct);
+    reproject_inv_dist_pair_residual(lm, &pair, cam_t, z)
 }
 
 /// [`reproject_inv_dist`] with the Jacobians w.r.t. the extrinsics of both cameras
@@ -345,6 +474,33 @@ mod tests {
         };
         let base =
             reproject_inv_dist(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
+        // the pair path equals the independent implementation of the calibration variant
+        let calib =
+            reproject_inv_dist_calib(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z, false).unwrap();
+        let tol_eq = 1e3 * S::EPSILON.f64();
+        assert!(rel(&calib.base.r, &base.r) < tol_eq);
+        for k in 0..6 {
+            let (a, b) = (calib.base.d_host.column(k), base.d_host.column(k));
+            assert!(rel(&a.into_owned(), &b.into_owned()) < tol_eq, "d_host {k}");
+            let (a, b) = (calib.base.d_target.column(k), base.d_target.column(k));
+            assert!(
+                rel(&a.into_owned(), &b.into_owned()) < tol_eq,
+                "d_target {k}"
+            );
+        }
+        for k in 0..3 {
+            let (a, b) = (calib.base.d_lm.column(k), base.d_lm.column(k));
+            assert!(rel(&a.into_owned(), &b.into_owned()) < tol_eq, "d_lm {k}");
+        }
+        // the residual-only path gives the same residual and point
+        let (r_only, p_only) =
+            reproject_inv_dist_residual(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z).unwrap();
+        assert!(
+            rel(&r_only, &base.r) < 1e3 * S::EPSILON.f64(),
+            "{r_only} vs {}",
+            base.r
+        );
+        assert!((p_only - base.p_t).norm().f64() < 1e3 * S::EPSILON.f64() * base.p_t.norm().f64());
         // the point is the same as transforming p_w directly
         let t_w_c1 = t_w_t * t_i_c1;
         let direct = c.project(&t_w_c1.inverse().act(&p_w.map(S::c))).unwrap() - z;

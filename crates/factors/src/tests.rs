@@ -113,9 +113,21 @@ fn inv_dist_calib_worst<S: Scalar>() -> f64 {
                     .unwrap();
             let plain =
                 reproject_inv_dist(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &cam, &z, false).unwrap();
-            assert_eq!(
-                a.base, plain,
-                "{name}: calib variant changes the base factor"
+            // two implementations of the same factor (the plain one goes through the
+            // host–target pair): equal to rounding
+            let close = |x: &[S], y: &[S]| {
+                let d = x.iter().zip(y).map(|(p, q)| (p.f64() - q.f64()).abs());
+                let m = y.iter().map(|q| q.f64().abs()).fold(1.0f64, f64::max);
+                d.fold(0.0f64, f64::max) <= 1e3 * S::EPSILON.f64() * m
+            };
+            assert!(
+                close(a.base.r.as_slice(), plain.r.as_slice())
+                    && close(a.base.d_host.as_slice(), plain.d_host.as_slice())
+                    && close(a.base.d_target.as_slice(), plain.d_target.as_slice())
+                    && close(a.base.d_lm.as_slice(), plain.d_lm.as_slice())
+                    && close(a.base.p_t.as_slice(), plain.p_t.as_slice()),
+                "{name}: calib variant changes the base factor: {:?} vs {plain:?}",
+                a.base
             );
             let e = [
                 fd_worst_h(

@@ -4,14 +4,15 @@
 
 use crate::config::{MargKind, SmootherConfig};
 use crate::problem::{
-    CamRig, PoseFactor, Prior, PriorForm, Scratch, VisionWeights, fill_block, gauge_directions,
-    gauge_factor, imu_factor, landmark_cost,
+    CamRig, PairCache, PoseFactor, Prior, PriorForm, Scratch, VisionWeights, fill_block,
+    gauge_directions, gauge_factor_into, imu_factor_into, landmark_cost, next_factor,
 };
 use crate::triangulate::triangulate;
 use crate::window::{FULL_DIM, Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM};
 use backend::{Diagnostics, GaugeDeltas, GaugeEntry, GroundTruth, StageClock};
 use factors::InvDistLandmark;
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Mat, Par};
 use geometry::{SE3, SO3};
 use imu::{ImuNoise, NavState, Preintegration};
@@ -20,9 +21,10 @@ use nalgebra::{SMatrix, Vector2, Vector3};
 use rayon::prelude::*;
 use sqrt::SqrtScalar;
 use sqrt::linearization::LandmarkLinearization;
-use sqrt::marg::RankThreshold;
+use sqrt::marg::{RankThreshold, SqrtPrior};
 use sqrt::rcs::{Rcs, RcsWorkspace, SolveWorkspace, accumulate, solve_damped};
 use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Mutex;
 
 /// Why a frame could not be processed.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,7 +57,19 @@ pub struct Engine<S: SqrtScalar, B: LandmarkLinearization<S>> {
     blocks: Vec<B>,
     block_ids: Vec<u64>,
     block_ok: Vec<bool>,
-    scratch: Vec<Scratch>,
+    block_cost: Vec<f64>,
+    scratch: Vec<Mutex<Scratch<S>>>,
+    lin: Linearization<S>,
+    dx: Vec<S>,
+    bs: Vec<Option<Vector3<S>>>,
+    lm_ids: Vec<u64>,
+    lm_cost: Vec<f64>,
+    dead: Vec<u64>,
+    tri_ids: Vec<u64>,
+    prior_buf: Vec<S>,
+    prior_g: Mat<S>,
+    marg_bufs: Option<Box<MargBuffers<S, B>>>,
+    pairs: PairCache<S>,
     rcs: Rcs<S>,
     rcs_ws: RcsWorkspace<S>,
     solve_ws: SolveWorkspace<S>,
@@ -67,12 +81,91 @@ pub struct Engine<S: SqrtScalar, B: LandmarkLinearization<S>> {
     pub diag: Diagnostics,
 }
 
-/// Everything a linearization holds for the LM inner loop.
+/// Everything a linearization holds for the LM inner loop (reused frame to frame).
 struct Linearization<S: SqrtScalar> {
     order: Order,
+    /// Pose factors; the first `n_pf` are this linearization's.
     pose_factors: Vec<PoseFactor<S>>,
+    n_pf: usize,
     prior_delta: Vec<S>,
     cost: f64,
+    /// Σ of the blocks' model decrease at `δx = 0` (landmarks at their optimum).
+    eliminated_decrease: f64,
+}
+
+impl<S: SqrtScalar> Default for Linearization<S> {
+    fn default() -> Self {
+        Self {
+            order: Order::default(),
+            pose_factors: Vec::new(),
+            n_pf: 0,
+            prior_delta: Vec::new(),
+            cost: 0.0,
+            eliminated_decrease: 0.0,
+        }
+    }
+}
+
+/// Reused buffers of a marginalization: the frame and landmark sets (sorted vectors), the
+/// column map, the landmark blocks and IMU factors of the problem, the stacked `[J | r]`, the
+/// flat-QR scratch and the spare prior the new one is written into.
+struct MargBuffers<S: SqrtScalar, B> {
+    full: Vec<i64>,
+    marg_all: Vec<i64>,
+    convert: Vec<i64>,
+    kfs: Vec<i64>,
+    drop_kf: Vec<i64>,
+    cands: Vec<i64>,
+    lm_marg: Vec<u64>,
+    aom: Vec<(i64, usize)>,
+    cols: Vec<usize>,
+    col_start: Vec<usize>,
+    kept: Vec<(i64, usize)>,
+    order: Order,
+    blocks: Vec<B>,
+    pfs: Vec<PoseFactor<S>>,
+    prior_delta: Vec<S>,
+    prior_cols: Vec<usize>,
+    stacked: Mat<S>,
+    cmap: Vec<usize>,
+    re: Vec<S>,
+    qr_buf: MemBuffer,
+    qr_cap: (usize, usize),
+    spare: SqrtPrior<S>,
+    delta: Vec<S>,
+}
+
+impl<S: SqrtScalar, B> Default for MargBuffers<S, B> {
+    fn default() -> Self {
+        Self {
+            full: Vec::new(),
+            marg_all: Vec::new(),
+            convert: Vec::new(),
+            kfs: Vec::new(),
+            drop_kf: Vec::new(),
+            cands: Vec::new(),
+            lm_marg: Vec::new(),
+            aom: Vec::new(),
+            cols: Vec::new(),
+            col_start: Vec::new(),
+            kept: Vec::new(),
+            order: Order::default(),
+            blocks: Vec::new(),
+            pfs: Vec::new(),
+            prior_delta: Vec::new(),
+            prior_cols: Vec::new(),
+            stacked: Mat::zeros(0, 0),
+            cmap: Vec::new(),
+            re: Vec::new(),
+            qr_buf: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
+            qr_cap: (0, 0),
+            spare: SqrtPrior {
+                j: Mat::zeros(0, 0),
+                r: Vec::new(),
+            },
+            delta: Vec::new(),
+        }
+    }
 }
 
 impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
@@ -113,7 +206,21 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             blocks: Vec::new(),
             block_ids: Vec::new(),
             block_ok: Vec::new(),
-            scratch: (0..nscratch).map(|_| Scratch::default()).collect(),
+            block_cost: Vec::new(),
+            scratch: (0..nscratch)
+                .map(|_| Mutex::new(Scratch::default()))
+                .collect(),
+            lin: Linearization::default(),
+            dx: Vec::new(),
+            bs: Vec::new(),
+            lm_ids: Vec::new(),
+            lm_cost: Vec::new(),
+            dead: Vec::new(),
+            tri_ids: Vec::new(),
+            prior_buf: Vec::new(),
+            prior_g: Mat::zeros(0, 0),
+            marg_bufs: Some(Box::default()),
+            pairs: PairCache::default(),
             rcs: Rcs::zeros(0),
             rcs_ws: RcsWorkspace::default(),
             solve_ws: SolveWorkspace::default(),
@@ -416,9 +523,11 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.frames_after_kf = 0;
         self.frames.get_mut(&t).unwrap().is_kf = true;
         self.diag.count("keyframes", 1);
-        let ids: Vec<u64> = self.tracks.keys().copied().collect();
+        let mut ids = std::mem::take(&mut self.tri_ids);
+        ids.clear();
+        ids.extend(self.tracks.keys().copied());
         let mut made = 0u64;
-        for id in ids {
+        for &id in &ids {
             let tr = &self.tracks[&id];
             let Some(host) = tr.iter().find(|o| o.t_ns == t && o.cam == 0).copied() else {
                 continue;
@@ -467,7 +576,15 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             self.landmarks.insert(id, Landmark::new((t, 0), lm, obs));
             made += 1;
         }
+        self.tri_ids = ids;
         self.diag.count("landmarks_created", made);
+    }
+
+    /// The largest landmark block the window can hold: one observation per frame and camera
+    /// (the window holds at most `max_states + max_kfs + 1` frames).
+    fn max_block_size(&self) -> (usize, usize) {
+        let frames = self.cfg.max_states + self.cfg.max_kfs + 1;
+        (frames * self.rig.cams.len(), frames)
     }
 
     fn weights(&self) -> VisionWeights {
@@ -477,37 +594,46 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
     }
 
-    /// Linearizes the whole window at the current estimate (blocks factored in place).
-    fn linearize(&mut self) -> Result<Linearization<S>, FrameError> {
-        let order = Order::of(&self.frames, self.full_dim);
+    /// Linearizes the whole window at the current estimate into `lin` (its buffers reused;
+    /// landmark blocks factored in place).
+    fn linearize(&mut self, lin: &mut Linearization<S>) -> Result<(), FrameError> {
+        lin.order.set_window(&self.frames, self.full_dim);
         let w = self.weights();
         // landmark blocks
         self.block_ids.clear();
         self.block_ids.extend(self.landmarks.keys().copied());
         let nb = self.block_ids.len();
         if self.blocks.len() < nb {
-            self.blocks.resize_with(nb, B::default);
+            let (obs, poses) = self.max_block_size();
+            self.blocks.resize_with(nb, || {
+                let mut b = B::default();
+                b.block_mut().reserve(obs, poses);
+                b
+            });
         }
         self.block_ok.clear();
         self.block_ok.resize(nb, false);
-        let (frames, landmarks, rig) = (&self.frames, &self.landmarks, &self.rig);
-        let ids = &self.block_ids;
-        let mut costs = vec![0.0f64; nb];
-        let work = |blk: &mut B, id: &u64, sc: &mut Scratch| {
-            fill_block(blk, &landmarks[id], frames, &order, rig, &w, sc)
-        };
+        self.block_cost.clear();
+        self.block_cost.resize(nb, 0.0);
         let t_lin = std::time::Instant::now();
+        self.pairs
+            .rebuild(&lin.order, &self.frames, self.landmarks.values(), &self.rig);
+        let (pairs, landmarks, rig, order) = (&self.pairs, &self.landmarks, &self.rig, &lin.order);
+        let ids = &self.block_ids;
+        let work = |blk: &mut B, id: &u64, sc: &mut Scratch<S>| {
+            fill_block(blk, &landmarks[id], order, pairs, rig, &w, sc)
+        };
         let mut factor_s = 0.0;
         match &self.pool {
             None => {
-                let sc = &mut self.scratch[0];
+                let sc = self.scratch[0].get_mut().expect("scratch lock");
                 sc.factor_s = 0.0;
-                for (((blk, id), ok), c) in self.blocks[..nb]
+                let jobs = self.blocks[..nb]
                     .iter_mut()
                     .zip(ids)
                     .zip(self.block_ok.iter_mut())
-                    .zip(costs.iter_mut())
-                {
+                    .zip(self.block_cost.iter_mut());
+                for (((blk, id), ok), c) in jobs {
                     if let Some(e) = work(blk, id, sc) {
                         *ok = true;
                         *c = e;
@@ -515,19 +641,25 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 }
                 factor_s = sc.factor_s;
             }
-            Some(pool) => pool.install(|| {
-                self.blocks[..nb]
-                    .par_iter_mut()
-                    .zip(ids.par_iter())
-                    .zip(self.block_ok.par_iter_mut())
-                    .zip(costs.par_iter_mut())
-                    .for_each_init(Scratch::default, |sc, (((blk, id), ok), c)| {
-                        if let Some(e) = work(blk, id, sc) {
-                            *ok = true;
-                            *c = e;
-                        }
-                    })
-            }),
+            Some(pool) => {
+                // one scratch per worker thread, found by the worker's index in the pool
+                let scratch = &self.scratch;
+                pool.install(|| {
+                    self.blocks[..nb]
+                        .par_iter_mut()
+                        .zip(ids.par_iter())
+                        .zip(self.block_ok.par_iter_mut())
+                        .zip(self.block_cost.par_iter_mut())
+                        .for_each(|(((blk, id), ok), c)| {
+                            let k = rayon::current_thread_index().unwrap_or(0) % scratch.len();
+                            let mut sc = scratch[k].lock().expect("scratch lock");
+                            if let Some(e) = work(blk, id, &mut sc) {
+                                *ok = true;
+                                *c = e;
+                            }
+                        })
+                });
+            }
         }
         // split the landmark pass into filling (linearize) and elimination (nullspace QR or
         // Schur factor); with worker threads the elimination share is not measured
@@ -540,65 +672,61 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.diag.add_stage("linearize", 1e3 * wall * (1.0 - f));
         self.diag.add_stage("nullspace_qr", 1e3 * wall * f);
         let t_pose = std::time::Instant::now();
-        let mut cost: f64 = costs.iter().sum();
+        // summed in landmark order whatever the thread count (bit-identical results)
+        let mut cost: f64 = self.block_cost.iter().sum();
         // pose factors
-        let mut pose_factors = Vec::new();
+        lin.n_pf = 0;
         if !self.vo {
             let noise = self.noise.expect("VIO has IMU noise");
-            let full: Vec<i64> = self
-                .frames
-                .iter()
-                .filter(|(_, f)| f.full)
-                .map(|(t, _)| *t)
-                .collect();
-            for w2 in full.windows(2) {
-                let (ti, tj) = (w2[0], w2[1]);
+            let mut prev: Option<i64> = None;
+            for (&tj, fj) in self.frames.iter().filter(|(_, f)| f.full) {
+                let Some(ti) = prev.replace(tj) else {
+                    continue;
+                };
                 let Some((pre, l)) = self.preint.get(&ti) else {
                     return Err(FrameError::Fatal(format!(
                         "internal: no IMU factor between {ti} and {tj} ns"
                     )));
                 };
-                let (si, sj) = (order.slot(ti).unwrap(), order.slot(tj).unwrap());
-                let f = imu_factor(
+                let (si, sj) = (lin.order.slot(ti).unwrap(), lin.order.slot(tj).unwrap());
+                let groups = [(si.offset, FULL_DIM), (sj.offset, FULL_DIM)];
+                let f = next_factor(&mut lin.pose_factors, &mut lin.n_pf);
+                imu_factor_into(
+                    f,
                     pre,
                     l,
                     &noise,
                     &self.gravity,
                     &self.frames[&ti],
-                    &self.frames[&tj],
-                    [(si.offset, FULL_DIM), (sj.offset, FULL_DIM)],
+                    fj,
+                    groups,
                 )
                 .map_err(|e| FrameError::Fatal(e.to_string()))?;
                 cost += f.cost();
-                pose_factors.push(f);
             }
         }
         if let Some(g) = &self.gauge {
-            let s = order.slot(g.t_ns).unwrap();
-            let f = gauge_factor(g, &self.frames[&g.t_ns], s.offset);
+            let s = lin.order.slot(g.t_ns).unwrap().offset;
+            let f = next_factor(&mut lin.pose_factors, &mut lin.n_pf);
+            gauge_factor_into(f, g, &self.frames[&g.t_ns], s);
             cost += f.cost();
-            pose_factors.push(f);
         }
         let prior = self.prior.as_ref().expect("prior set at the first frame");
-        if !prior.matches(&order) {
+        if !prior.matches(&lin.order) {
             return Err(FrameError::Fatal(
                 "internal: the prior's frames are not the leading frames of the window".into(),
             ));
         }
-        let prior_delta = prior.delta(&self.frames);
-        cost += prior.cost(&self.frames);
+        prior.delta_into(&self.frames, &mut lin.prior_delta);
+        cost += prior.cost(&self.frames, &mut self.prior_buf);
+        lin.cost = cost;
         self.diag
             .add_stage("imu_prior_factors", 1e3 * t_pose.elapsed().as_secs_f64());
-        Ok(Linearization {
-            order,
-            pose_factors,
-            prior_delta,
-            cost,
-        })
+        Ok(())
     }
 
     /// The undamped RCS `(H, b)` of a linearization.
-    fn build_rcs(&mut self, lin: &Linearization<S>) -> Result<(), FrameError> {
+    fn build_rcs(&mut self, lin: &mut Linearization<S>) -> Result<(), FrameError> {
         let n = lin.order.n;
         let fatal = |e: sqrt::smoother_error::SmootherError| FrameError::Fatal(e.to_string());
         let nb = self.block_ids.len();
@@ -619,13 +747,17 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         self.block_ids.truncate(k);
         self.block_ok.truncate(k);
+        lin.eliminated_decrease = self.blocks[..k]
+            .iter()
+            .map(|b| b.eliminated_decrease())
+            .sum();
         let (blocks, ws, rcs) = (&self.blocks[..k], &mut self.rcs_ws, &mut self.rcs);
         match &self.pool {
             None => accumulate(blocks, n, ws, rcs, Par::Seq),
             Some(pool) => pool.install(|| accumulate(blocks, n, ws, rcs, par)),
         }
         .map_err(fatal)?;
-        for f in &lin.pose_factors {
+        for f in &lin.pose_factors[..lin.n_pf] {
             let r = faer::MatRef::from_column_major_slice(&f.r, f.r.len(), 1);
             self.rcs
                 .add_jr(
@@ -640,9 +772,11 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         match &prior.form {
             PriorForm::Sqrt { j, r } => {
                 if j.nrows() > 0 {
-                    let mut re = r.clone();
-                    sqrt::marg::shift_prior(j.as_ref(), &mut re, &lin.prior_delta);
-                    let rm = faer::MatRef::from_column_major_slice(&re, re.len(), 1);
+                    let re = &mut self.prior_buf;
+                    re.clear();
+                    re.extend_from_slice(r);
+                    sqrt::marg::shift_prior(j.as_ref(), re, &lin.prior_delta);
+                    let rm = faer::MatRef::from_column_major_slice(re, re.len(), 1);
                     self.rcs
                         .add_jr(
                             &[(0, prior.n())],
@@ -654,7 +788,9 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 }
             }
             PriorForm::Hessian { h, b } => {
-                let mut g = b.clone();
+                let g = &mut self.prior_g;
+                sqrt::util::resize_zeroed(g, b.nrows(), 1);
+                g.copy_from(b);
                 for c in 0..lin.prior_delta.len() {
                     for i in 0..g.nrows() {
                         g[(i, 0)] += h[(i, c)] * lin.prior_delta[c];
@@ -666,9 +802,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         Ok(())
     }
 
-    /// Model cost decrease of the pose factors and the prior for `dx`.
+    /// Model cost decrease of the pose factors and the prior for `dx`, by rows (tests: the
+    /// optimizer takes it from the RCS).
+    #[cfg(test)]
     fn pose_model_decrease(&self, lin: &Linearization<S>, dx: &[S]) -> f64 {
-        let mut dec: f64 = lin.pose_factors.iter().map(|f| f.model_decrease(dx)).sum();
+        let mut dec: f64 = lin.pose_factors[..lin.n_pf]
+            .iter()
+            .map(|f| f.model_decrease(dx))
+            .sum();
         let prior = self.prior.as_ref().unwrap();
         let np = prior.n();
         let d = &dx[..np];
@@ -699,32 +840,46 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         dec
     }
 
-    /// Total cost at the current estimate.
-    fn cost(&self) -> f64 {
+    /// Total cost at the current estimate (summed in landmark order whatever the thread count).
+    fn cost(&mut self, order: &Order) -> f64 {
         let w = self.weights();
-        let lm_cost = |l: &Landmark<S>| landmark_cost(l, &self.frames, &self.rig, &w);
+        self.pairs
+            .rebuild(order, &self.frames, self.landmarks.values(), &self.rig);
+        let (pairs, rig, landmarks) = (&self.pairs, &self.rig, &self.landmarks);
         let vis: f64 = match &self.pool {
-            None => self.landmarks.values().map(lm_cost).sum(),
-            Some(pool) => pool.install(|| {
-                let v: Vec<f64> = self
-                    .landmarks
-                    .values()
-                    .collect::<Vec<_>>()
-                    .par_iter()
-                    .map(|l| lm_cost(l))
-                    .collect();
-                v.iter().sum()
-            }),
+            None => landmarks
+                .values()
+                .map(|l| landmark_cost(l, order, pairs, rig, &w))
+                .sum(),
+            Some(pool) => {
+                self.lm_ids.clear();
+                self.lm_ids.extend(landmarks.keys().copied());
+                self.lm_cost.clear();
+                self.lm_cost.resize(self.lm_ids.len(), 0.0);
+                let (ids, costs) = (&self.lm_ids, &mut self.lm_cost);
+                pool.install(|| {
+                    costs
+                        .par_iter_mut()
+                        .zip(ids.par_iter())
+                        .for_each(|(c, id)| {
+                            *c = landmark_cost(&landmarks[id], order, pairs, rig, &w)
+                        })
+                });
+                self.lm_cost.iter().sum()
+            }
         };
         let mut e = vis;
         if !self.vo {
             let noise = self.noise.unwrap();
-            let full: Vec<&Frame<S>> = self.frames.values().filter(|f| f.full).collect();
-            for w2 in full.windows(2) {
-                if let Some((pre, l)) = self.preint.get(&w2[0].state.t_ns) {
-                    let r = l * pre.residual(&w2[0].state, &w2[1].state, &self.gravity);
+            let mut prev: Option<&Frame<S>> = None;
+            for fj in self.frames.values().filter(|f| f.full) {
+                let Some(fi) = prev.replace(fj) else {
+                    continue;
+                };
+                if let Some((pre, l)) = self.preint.get(&fi.state.t_ns) {
+                    let r = l * pre.residual(&fi.state, &fj.state, &self.gravity);
                     e += 0.5 * r.iter().map(|v| v.f64() * v.f64()).sum::<f64>();
-                    if let Ok(b) = imu::BiasResidual::new(&w2[0].state, &w2[1].state, &noise) {
+                    if let Ok(b) = imu::BiasResidual::new(&fi.state, &fj.state, &noise) {
                         e += 0.5 * b.weighted().iter().map(|v| v.f64() * v.f64()).sum::<f64>();
                     }
                 }
@@ -734,7 +889,11 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             let (rows, _, r) = g.linearize(&self.frames[&g.t_ns].state.t_w_i);
             e += 0.5 * r[..rows].iter().map(|v| v.f64() * v.f64()).sum::<f64>();
         }
-        e + self.prior.as_ref().unwrap().cost(&self.frames)
+        e + self
+            .prior
+            .as_ref()
+            .unwrap()
+            .cost(&self.frames, &mut self.prior_buf)
     }
 
     fn backup(&mut self) {
@@ -747,30 +906,41 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.landmarks.values_mut().for_each(Landmark::restore);
     }
 
-    /// Levenberg–Marquardt on the RCS with Basalt's schedule (seed 001 §3.1.4, §5).
+    /// Levenberg–Marquardt on the RCS with Basalt's schedule (seed 001 §3.1.4, §5). Its
+    /// buffers (linearization, increment, back-substitution) are the engine's, reused.
     fn optimize(&mut self) -> Result<(), FrameError> {
         if self.frames.len() < 2 {
             return Ok(());
         }
+        let mut lin = std::mem::take(&mut self.lin);
+        let mut dx = std::mem::take(&mut self.dx);
+        let out = self.optimize_with(&mut lin, &mut dx);
+        self.lin = lin;
+        self.dx = dx;
+        out
+    }
+
+    fn optimize_with(
+        &mut self,
+        lin: &mut Linearization<S>,
+        dx: &mut Vec<S>,
+    ) -> Result<(), FrameError> {
         let mut lambda = self.cfg.lm_lambda_initial;
         let mut nu = 2.0;
         let mut relin = true;
-        let mut lin: Option<Linearization<S>> = None;
-        let mut dx: Vec<S> = Vec::new();
         let mut it = 0;
         let mut solves = 0u64;
         let mut rejected = 0u64;
         while it <= self.cfg.max_iterations {
             let mut clock = StageClock::start();
             if relin {
-                let l = self.linearize()?;
+                self.linearize(lin)?;
                 clock.reset();
-                self.build_rcs(&l)?;
+                self.build_rcs(lin)?;
                 clock.lap(&mut self.diag, "rcs");
-                lin = Some(l);
                 relin = false;
             }
-            let l = lin.as_ref().unwrap();
+            let l = &*lin;
             let n = l.order.n;
             dx.clear();
             dx.resize(n, S::zero());
@@ -782,7 +952,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                     S::c(lambda),
                     S::c(self.cfg.lm_lambda_min),
                     &mut self.solve_ws,
-                    &mut dx,
+                    dx,
                 )
                 .is_ok()
                 {
@@ -799,32 +969,39 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 break;
             }
             self.backup();
-            // back-substitution: landmark increments and model cost decrease
+            // back-substitution: landmark increments; the model cost decrease from the RCS
             let nb = self.block_ids.len();
-            let results: Vec<Option<(Vector3<S>, S)>> = {
-                let blocks = &self.blocks[..nb];
-                let ok = &self.block_ok;
-                let bs = |(b, o): (&B, &bool)| -> Option<(Vector3<S>, S)> {
-                    if *o {
-                        b.back_substitute(&dx).ok()
+            self.bs.clear();
+            self.bs.resize(nb, None);
+            {
+                let (blocks, ok, dxr) = (&self.blocks[..nb], &self.block_ok, &**dx);
+                let bs = |(out, (b, o)): (&mut Option<Vector3<S>>, (&B, &bool))| {
+                    *out = if *o {
+                        b.landmark_increment(dxr).ok()
                     } else {
                         None
-                    }
+                    };
                 };
                 match &self.pool {
-                    None => blocks.iter().zip(ok.iter()).map(bs).collect(),
-                    Some(pool) => {
-                        pool.install(|| blocks.par_iter().zip(ok.par_iter()).map(bs).collect())
-                    }
+                    None => self
+                        .bs
+                        .iter_mut()
+                        .zip(blocks.iter().zip(ok.iter()))
+                        .for_each(bs),
+                    Some(pool) => pool.install(|| {
+                        self.bs
+                            .par_iter_mut()
+                            .zip(blocks.par_iter().zip(ok.par_iter()))
+                            .for_each(bs)
+                    }),
                 }
-            };
-            let mut l_diff = self.pose_model_decrease(l, &dx);
-            for (i, r) in results.iter().enumerate() {
-                if let Some((dl, dec)) = r {
-                    l_diff += dec.f64();
-                    if let Some(lm) = self.landmarks.get_mut(&self.block_ids[i]) {
-                        lm.apply(dl);
-                    }
+            }
+            let l_diff = l.eliminated_decrease + self.rcs.model_decrease(dx);
+            for (i, r) in self.bs.iter().enumerate() {
+                if let Some(dl) = r
+                    && let Some(lm) = self.landmarks.get_mut(&self.block_ids[i])
+                {
+                    lm.apply(dl);
                 }
             }
             for s in &l.order.slots {
@@ -835,7 +1012,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             }
             clock.lap(&mut self.diag, "back_substitute");
             let e0 = l.cost;
-            let e1 = self.cost();
+            let e1 = self.cost(&l.order);
             clock.lap(&mut self.diag, "cost");
             let rho = (e0 - e1) / l_diff;
             let max_inc = dx.iter().fold(0.0f64, |m, v| m.max(v.f64().abs()));
@@ -873,7 +1050,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let (frames, rig) = (&self.frames, &self.rig);
         let mut bad_obs = 0u64;
         let mut bad_lm = 0u64;
-        let mut dead = Vec::new();
+        let dead = &mut self.dead;
+        dead.clear();
         for (id, l) in self.landmarks.iter_mut() {
             if l.lm.inv_dist <= S::zero() || !l.lm.dir.iter().all(|v| v.finite()) {
                 dead.push(*id);
@@ -886,7 +1064,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             let mut host_bad = false;
             l.obs.retain(|o| {
                 let ft = &frames[&o.t_ns];
-                let keep = factors::reproject_inv_dist(
+                let keep = factors::reproject_inv_dist_residual(
                     &l.lm,
                     &fh.state.t_w_i,
                     &ft.state.t_w_i,
@@ -894,9 +1072,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                     &rig.t_i_c[o.cam],
                     &rig.cams[o.cam],
                     &o.uv,
-                    true,
                 )
-                .is_some_and(|p| p.p_t.z > S::zero() && p.r.norm().f64() <= thr);
+                .is_some_and(|(r, p_t)| p_t.z > S::zero() && r.norm().f64() <= thr);
                 if !keep && o.t_ns == host.0 && o.cam == host.1 {
                     host_bad = true;
                 }
@@ -908,8 +1085,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 bad_lm += 1;
             }
         }
-        for id in dead {
-            self.landmarks.remove(&id);
+        for id in dead.iter() {
+            self.landmarks.remove(id);
         }
         self.diag.count("outlier_observations", bad_obs);
         self.diag.count("outlier_landmarks", bad_lm);
@@ -926,14 +1103,43 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
     }
 
     /// Marginalizes old states, one keyframe if there are too many, and lost landmarks into the
-    /// prior (Basalt's rule, basalt.md §3).
+    /// prior (Basalt's rule, basalt.md §3). Its buffers are the engine's, reused: nothing is
+    /// allocated once warm with `--marg sqrt` (the SC baselines build their Hessians anew).
     fn marginalize(&mut self) -> Result<bool, FrameError> {
-        let full: Vec<i64> = self
-            .frames
-            .iter()
-            .filter(|(_, f)| f.full)
-            .map(|(t, _)| *t)
-            .collect();
+        let mut mb = self.marg_bufs.take().unwrap_or_default();
+        let out = self.marginalize_with(&mut mb);
+        self.marg_bufs = Some(mb);
+        out
+    }
+
+    fn marginalize_with(&mut self, mb: &mut MargBuffers<S, B>) -> Result<bool, FrameError> {
+        let MargBuffers {
+            full,
+            marg_all,
+            convert,
+            kfs,
+            drop_kf,
+            cands,
+            lm_marg,
+            aom,
+            cols,
+            col_start,
+            kept,
+            order,
+            blocks,
+            pfs,
+            prior_delta,
+            prior_cols,
+            stacked,
+            cmap,
+            re,
+            qr_buf,
+            qr_cap,
+            spare,
+            delta,
+        } = mb;
+        full.clear();
+        full.extend(self.frames.iter().filter(|(_, f)| f.full).map(|(t, _)| *t));
         let n_pose = self.frames.len() - full.len();
         if !(full.len() >= self.cfg.max_states || n_pose > self.cfg.max_kfs) {
             return Ok(false);
@@ -941,77 +1147,83 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let n_old = full.len().saturating_sub(self.cfg.max_states - 1);
         let anchor = full[n_old.min(full.len() - 1)];
         let newest = *self.frames.keys().next_back().unwrap();
-        // what happens to each frame of the marginalization problem (frames up to the anchor)
-        let mut marg_all: BTreeSet<i64> = BTreeSet::new();
-        let mut convert: BTreeSet<i64> = BTreeSet::new();
+        // what happens to each frame of the marginalization problem (frames up to the anchor);
+        // the sets are sorted vectors
+        marg_all.clear();
+        convert.clear();
         for &t in &full[..n_old] {
             if self.frames[&t].is_kf {
-                convert.insert(t);
+                convert.push(t);
             } else {
-                marg_all.insert(t);
+                marg_all.push(t);
             }
         }
+        let has = |v: &[i64], t: i64| v.binary_search(&t).is_ok();
         // keyframes to drop
-        let kfs: Vec<i64> = self
-            .frames
-            .iter()
-            .filter(|(t, f)| f.is_kf && !marg_all.contains(t))
-            .map(|(t, _)| *t)
-            .collect();
-        let mut n_kf = kfs.len();
-        let mut drop_kf: BTreeSet<i64> = BTreeSet::new();
-        while n_kf > self.cfg.max_kfs {
-            let cands: Vec<i64> = kfs
+        kfs.clear();
+        kfs.extend(
+            self.frames
                 .iter()
-                .copied()
-                .take(kfs.len().saturating_sub(2))
-                .filter(|t| *t < anchor && !drop_kf.contains(t))
-                .collect();
+                .filter(|(t, f)| f.is_kf && !has(marg_all, **t))
+                .map(|(t, _)| *t),
+        );
+        let mut n_kf = kfs.len();
+        drop_kf.clear();
+        while n_kf > self.cfg.max_kfs {
+            cands.clear();
+            cands.extend(
+                kfs.iter()
+                    .copied()
+                    .take(kfs.len().saturating_sub(2))
+                    .filter(|t| *t < anchor && !has(drop_kf, *t)),
+            );
             if cands.is_empty() {
                 break;
             }
-            let pick = self.pick_keyframe(&cands, &kfs, &drop_kf, newest);
-            drop_kf.insert(pick);
+            let pick = self.pick_keyframe(cands, kfs, drop_kf, newest);
+            drop_kf.insert(drop_kf.partition_point(|x| *x < pick), pick);
             n_kf -= 1;
         }
-        for t in &drop_kf {
-            convert.remove(t);
-            marg_all.insert(*t);
-        }
-        // landmarks to marginalize: hosted in dropped keyframes, and lost ones
-        let lm_marg: Vec<u64> = self
-            .landmarks
-            .iter()
-            .filter(|(id, l)| {
-                drop_kf.contains(&l.host.0)
-                    || (self.cfg.marg_lost_landmarks && !self.current_ids.contains(id))
-            })
-            .map(|(id, _)| *id)
-            .collect();
-
-        // column map of the marginalization problem: marginalized dims first
-        let aom: Vec<(i64, usize)> = self
-            .frames
-            .iter()
-            .filter(|(t, _)| **t <= anchor)
-            .map(|(t, f)| (*t, if f.full { self.full_dim } else { POSE_DIM }))
-            .collect();
-        let is_marg = |t: i64, d: usize| -> bool {
-            marg_all.contains(&t) || (convert.contains(&t) && d >= POSE_DIM)
-        };
-        let mut col_of: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
-        let mut n_marg = 0;
-        for &(t, dim) in &aom {
-            for d in 0..dim {
-                if is_marg(t, d) {
-                    n_marg += 1;
-                }
+        for &t in drop_kf.iter() {
+            if let Ok(i) = convert.binary_search(&t) {
+                convert.remove(i);
+            }
+            if let Err(i) = marg_all.binary_search(&t) {
+                marg_all.insert(i, t);
             }
         }
+        // landmarks to marginalize: hosted in dropped keyframes, and lost ones
+        lm_marg.clear();
+        lm_marg.extend(
+            self.landmarks
+                .iter()
+                .filter(|(id, l)| {
+                    has(drop_kf, l.host.0)
+                        || (self.cfg.marg_lost_landmarks && !self.current_ids.contains(id))
+                })
+                .map(|(id, _)| *id),
+        );
+
+        // column map of the marginalization problem: marginalized dims first
+        aom.clear();
+        aom.extend(
+            self.frames
+                .iter()
+                .filter(|(t, _)| **t <= anchor)
+                .map(|(t, f)| (*t, if f.full { self.full_dim } else { POSE_DIM })),
+        );
+        let is_marg =
+            |t: i64, d: usize| -> bool { has(marg_all, t) || (has(convert, t) && d >= POSE_DIM) };
+        let mut n_marg = 0;
+        for &(t, dim) in aom.iter() {
+            n_marg += (0..dim).filter(|&d| is_marg(t, d)).count();
+        }
         let (mut cm, mut ck) = (0, n_marg);
-        let mut kept_frames: Vec<(i64, usize)> = Vec::new();
-        for &(t, dim) in &aom {
-            let mut cols = Vec::with_capacity(dim);
+        cols.clear();
+        col_start.clear();
+        kept.clear();
+        for &(t, dim) in aom.iter() {
+            col_start.push(cols.len());
             let mut kdim = 0;
             for d in 0..dim {
                 if is_marg(t, d) {
@@ -1024,96 +1236,102 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 }
             }
             if kdim > 0 {
-                kept_frames.push((t, kdim));
+                kept.push((t, kdim));
             }
-            col_of.insert(t, cols);
         }
+        let (aom, cols, col_start) = (&*aom, &*cols, &*col_start);
+        let cols_of = |t: i64| -> &[usize] {
+            let i = aom.binary_search_by_key(&t, |x| x.0).unwrap();
+            &cols[col_start[i]..col_start[i] + aom[i].1]
+        };
         let n_all = ck;
         let n_keep = n_all - n_marg;
 
         let mut clock = StageClock::start();
         // freeze the linearization points of every frame in the problem (FEJ)
-        for &(t, _) in &aom {
+        for &(t, _) in aom {
             self.frames.get_mut(&t).unwrap().set_linearized();
         }
         // order restricted to the problem's frames, for the landmark blocks
-        let order = Order::from_dims(&aom);
+        order.set(aom.iter().copied());
         let w = self.weights();
-        let mut mblocks: Vec<B> = Vec::new();
-        for id in &lm_marg {
+        let mut n_blocks = 0;
+        let (max_obs, max_poses) = self.max_block_size();
+        self.pairs.rebuild(
+            order,
+            &self.frames,
+            lm_marg.iter().map(|id| &self.landmarks[id]),
+            &self.rig,
+        );
+        let sc = self.scratch[0].get_mut().expect("scratch lock");
+        for id in lm_marg.iter() {
             let l = &self.landmarks[id];
-            let mut b = B::default();
-            if fill_block(
-                &mut b,
-                l,
-                &self.frames,
-                &order,
-                &self.rig,
-                &w,
-                &mut self.scratch[0],
-            )
-            .is_some()
-            {
-                mblocks.push(b);
+            if blocks.len() == n_blocks {
+                let mut b = B::default();
+                b.block_mut().reserve(max_obs, max_poses);
+                blocks.push(b);
+            }
+            let b = &mut blocks[n_blocks];
+            if fill_block(b, l, order, &self.pairs, &self.rig, &w, sc).is_some() {
+                n_blocks += 1;
             }
         }
+        let blocks = &blocks[..n_blocks];
         // IMU factors inside the problem
-        let mut pfs: Vec<PoseFactor<S>> = Vec::new();
+        let mut n_pf = 0;
         if !self.vo {
             let noise = self.noise.unwrap();
-            let fulls: Vec<i64> = aom
-                .iter()
-                .filter(|(t, _)| self.frames[t].full)
-                .map(|(t, _)| *t)
-                .collect();
-            for w2 in fulls.windows(2) {
-                let (pre, l) = &self.preint[&w2[0]];
-                let f = imu_factor(
+            let mut prev: Option<i64> = None;
+            for &(tj, _) in aom.iter().filter(|(t, _)| self.frames[t].full) {
+                let Some(ti) = prev.replace(tj) else {
+                    continue;
+                };
+                let (pre, l) = &self.preint[&ti];
+                let f = next_factor(pfs, &mut n_pf);
+                imu_factor_into(
+                    f,
                     pre,
                     l,
                     &noise,
                     &self.gravity,
-                    &self.frames[&w2[0]],
-                    &self.frames[&w2[1]],
+                    &self.frames[&ti],
+                    &self.frames[&tj],
                     [(0, FULL_DIM), (0, FULL_DIM)],
                 )
                 .map_err(|e| FrameError::Fatal(e.to_string()))?;
-                pfs.push(f);
             }
         }
-        let prior = self.prior.take().unwrap();
-        let prior_delta = prior.delta(&self.frames);
-        let prior_cols: Vec<usize> = prior
-            .frames
-            .iter()
-            .flat_map(|(t, dim)| col_of[t][..*dim].to_vec())
-            .collect();
-        let lm_rows: usize = mblocks.iter().map(|b| b.n_marg_rows()).sum();
+        let pfs = &pfs[..n_pf];
+        let mut prior = self.prior.take().unwrap();
+        prior.delta_into(&self.frames, prior_delta);
+        prior_cols.clear();
+        for &(t, dim) in &prior.frames {
+            prior_cols.extend_from_slice(&cols_of(t)[..dim]);
+        }
+        let lm_rows: usize = blocks.iter().map(|b| b.n_marg_rows()).sum();
         let pf_rows: usize = pfs.iter().map(|f| f.j.nrows()).sum();
         let prior_rows = match &prior.form {
             PriorForm::Sqrt { j, .. } => j.nrows(),
             PriorForm::Hessian { .. } => 0,
         };
-        let m = lm_rows + pf_rows + prior_rows;
-        let mut a = Mat::<S>::zeros(m.max(1), n_all + 1);
+        let m = (lm_rows + pf_rows + prior_rows).max(1);
+        sqrt::util::resize_zeroed(stacked, m, n_all + 1);
+        let mut a = stacked.as_mut();
         let mut row = 0;
-        for b in &mblocks {
-            let cmap: Vec<usize> = b
-                .pose_offsets()
-                .iter()
-                .map(|&o| {
-                    let s = order.slots.iter().find(|s| s.offset == o).unwrap();
-                    col_of[&s.t_ns][0]
-                })
-                .collect();
-            b.write_marg_rows(a.as_mut(), row, &cmap)
+        for b in blocks {
+            cmap.clear();
+            for &o in b.pose_offsets() {
+                let s = order.slots.iter().find(|s| s.offset == o).unwrap();
+                cmap.push(cols_of(s.t_ns)[0]);
+            }
+            b.write_marg_rows(a.rb_mut(), row, cmap)
                 .map_err(|e| FrameError::Fatal(e.to_string()))?;
             row += b.n_marg_rows();
         }
-        for f in &pfs {
+        for f in pfs {
             let mut c = 0;
             for &(t, _) in &f.frames {
-                let cols = &col_of[&t];
+                let cols = cols_of(t);
                 for k in 0..FULL_DIM {
                     for i in 0..f.j.nrows() {
                         a[(row + i, cols[k])] = f.j[(i, c + k)];
@@ -1127,8 +1345,9 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             row += f.j.nrows();
         }
         if let PriorForm::Sqrt { j, r } = &prior.form {
-            let mut re = r.clone();
-            sqrt::marg::shift_prior(j.as_ref(), &mut re, &prior_delta);
+            re.clear();
+            re.extend_from_slice(r);
+            sqrt::marg::shift_prior(j.as_ref(), re, prior_delta);
             for i in 0..j.nrows() {
                 for (c, &pc) in prior_cols.iter().enumerate() {
                     a[(row + i, pc)] = j[(i, c)];
@@ -1138,24 +1357,36 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         clock.lap(&mut self.diag, "marg_linearize");
         // the new prior over the kept columns (relative to the current estimate)
-        let new_form = match self.cfg.marg {
+        match self.cfg.marg {
             MargKind::Sqrt => {
-                let req = sqrt::marg::flat_qr_marginalize_scratch::<S>(a.nrows(), n_all + 1);
-                let mut buf = MemBuffer::new(req);
-                let (p, _info) = sqrt::marg::flat_qr_marginalize(
-                    a.as_mut(),
+                if qr_cap.0 < m || qr_cap.1 < n_all + 1 {
+                    *qr_cap = (m.next_multiple_of(32), (n_all + 1).next_multiple_of(16));
+                    *qr_buf = MemBuffer::new(sqrt::marg::flat_qr_marginalize_scratch::<S>(
+                        qr_cap.0, qr_cap.1,
+                    ));
+                }
+                sqrt::marg::flat_qr_marginalize_into(
+                    a,
                     n_marg,
                     RankThreshold::default_for::<S>(),
                     Par::Seq,
-                    MemStack::new(&mut buf),
+                    MemStack::new(qr_buf),
+                    spare,
                 );
-                PriorForm::Sqrt { j: p.j, r: p.r }
+                // the old prior's buffers become the spare of the next marginalization
+                match &mut prior.form {
+                    PriorForm::Sqrt { j, r } => {
+                        std::mem::swap(j, &mut spare.j);
+                        std::mem::swap(r, &mut spare.r);
+                    }
+                    PriorForm::Hessian { .. } => unreachable!("--marg sqrt keeps a sqrt prior"),
+                }
             }
             MargKind::Sc | MargKind::ScLdlt => {
                 let mut hb = Mat::<S>::zeros(n_all, n_all + 1);
                 {
                     let (h, b) = hb.as_mut().split_at_col_mut(n_all);
-                    sqrt::schur::hessian_from_stacked(a.as_ref(), h, b, Par::Seq);
+                    sqrt::schur::hessian_from_stacked(a.rb(), h, b, Par::Seq);
                 }
                 if let PriorForm::Hessian { h, b } = &prior.form {
                     let np = prior_cols.len();
@@ -1182,47 +1413,39 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 );
                 let h = out.as_ref().get(.., ..n_keep).to_owned();
                 let b = out.as_ref().get(.., n_keep..).to_owned();
-                if self.cfg.marg == MargKind::Sc {
+                prior.form = if self.cfg.marg == MargKind::Sc {
                     PriorForm::Hessian { h, b }
                 } else {
                     let p = sqrt::schur::ldlt_sqrt(h.as_ref(), b.as_ref(), rel_tol);
                     PriorForm::Sqrt { j: p.j, r: p.r }
-                }
+                };
             }
-        };
+        }
         clock.lap(&mut self.diag, "marg_qr");
         // re-anchor at the linearization points: r ← r − Jδ (b ← b − Hδ)
-        let mut delta: Vec<S> = Vec::with_capacity(n_keep);
-        for &(t, kdim) in &kept_frames {
+        delta.clear();
+        for &(t, kdim) in kept.iter() {
             let f = &self.frames[&t];
-            delta.extend(f.delta.iter().take(kdim).copied());
+            delta.extend(f.delta.iter().take(kdim).map(|v| -*v));
         }
-        let new_form = match new_form {
-            PriorForm::Sqrt { j, mut r } => {
-                let neg: Vec<S> = delta.iter().map(|v| -*v).collect();
-                sqrt::marg::shift_prior(j.as_ref(), &mut r, &neg);
-                PriorForm::Sqrt { j, r }
-            }
-            PriorForm::Hessian { h, mut b } => {
+        match &mut prior.form {
+            PriorForm::Sqrt { j, r } => sqrt::marg::shift_prior(j.as_ref(), r, delta),
+            PriorForm::Hessian { h, b } => {
                 for c in 0..n_keep {
                     for i in 0..n_keep {
-                        b[(i, 0)] -= h[(i, c)] * delta[c];
+                        b[(i, 0)] += h[(i, c)] * delta[c];
                     }
                 }
-                PriorForm::Hessian { h, b }
             }
-        };
-        let new_prior = Prior {
-            form: new_form,
-            frames: kept_frames.clone(),
-        };
+        }
+        // the prior's frames are the kept ones; the old list becomes the next buffer
+        std::mem::swap(&mut prior.frames, kept);
         // update the window
-        for t in &marg_all {
+        for t in marg_all.iter() {
             self.frames.remove(t);
         }
-        for t in &convert {
-            let f = self.frames.get_mut(t).unwrap();
-            f.full = false;
+        for t in convert.iter() {
+            self.frames.get_mut(t).unwrap().full = false;
         }
         let first_full = self
             .frames
@@ -1231,7 +1454,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             .map(|(t, _)| *t)
             .unwrap();
         self.preint.retain(|t, _| *t >= first_full);
-        for id in &lm_marg {
+        for id in lm_marg.iter() {
             self.landmarks.remove(id);
         }
         let frames = &self.frames;
@@ -1257,19 +1480,21 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             g.pose = f0.state.t_w_i;
         }
         // the prior must be over the leading frames, with their current dims
-        debug_assert!(new_prior.matches(&Order::of(&self.frames, self.full_dim)));
-        self.prior = Some(new_prior);
+        debug_assert!(
+            prior
+                .frames
+                .iter()
+                .zip(self.frames.iter())
+                .all(|(p, (t, f))| {
+                    p.0 == *t && p.1 == if f.full { self.full_dim } else { POSE_DIM }
+                })
+        );
+        self.prior = Some(prior);
         clock.lap(&mut self.diag, "marg_update");
         Ok(true)
     }
 
-    fn pick_keyframe(
-        &self,
-        cands: &[i64],
-        kfs: &[i64],
-        dropped: &BTreeSet<i64>,
-        newest: i64,
-    ) -> i64 {
+    fn pick_keyframe(&self, cands: &[i64], kfs: &[i64], dropped: &[i64], newest: i64) -> i64 {
         // 1. the oldest keyframe whose hosted landmarks are mostly not tracked any more
         for &t in cands {
             let (mut hosted, mut tracked) = (0usize, 0usize);

@@ -4,7 +4,7 @@
 
 use crate::window::{Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM};
 use camera::Camera;
-use factors::{Loss, reproject_inv_dist};
+use factors::{InvDistPair, Loss, reproject_inv_dist_pair, reproject_inv_dist_pair_residual};
 use faer::Mat;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use geometry::SE3;
@@ -57,12 +57,33 @@ pub struct PoseFactor<S: SqrtScalar> {
     pub r: Vec<S>,
 }
 
+impl<S: SqrtScalar> Default for PoseFactor<S> {
+    fn default() -> Self {
+        Self {
+            groups: Vec::new(),
+            frames: Vec::new(),
+            j: Mat::zeros(0, 0),
+            r: Vec::new(),
+        }
+    }
+}
+
 impl<S: SqrtScalar> PoseFactor<S> {
+    /// Zeroes the factor as `rows × cols` with no groups, reusing its buffers.
+    pub fn reset(&mut self, rows: usize, cols: usize) {
+        sqrt::util::resize_zeroed(&mut self.j, rows, cols);
+        self.r.clear();
+        self.r.resize(rows, S::zero());
+        self.groups.clear();
+        self.frames.clear();
+    }
     /// `½‖r‖²` in f64.
     pub fn cost(&self) -> f64 {
         0.5 * self.r.iter().map(|v| v.f64() * v.f64()).sum::<f64>()
     }
-    /// Model cost decrease `−(Jδ)ᵀ(r + ½Jδ)` for the global increment `dx`, in f64.
+    /// Model cost decrease `−(Jδ)ᵀ(r + ½Jδ)` for the global increment `dx`, in f64 (tests; the
+    /// optimizer takes it from the RCS).
+    #[cfg(test)]
     pub fn model_decrease(&self, dx: &[S]) -> f64 {
         let mut dec = 0.0;
         for i in 0..self.j.nrows() {
@@ -82,8 +103,10 @@ impl<S: SqrtScalar> PoseFactor<S> {
 
 /// The IMU factor between full states `i` and `j`: 9 preintegration rows weighted by the
 /// square-root information and 6 bias random-walk rows, Jacobians at the first estimates.
+/// Written into `out`, whose buffers are reused.
 #[allow(clippy::too_many_arguments)]
-pub fn imu_factor<S: SqrtScalar>(
+pub fn imu_factor_into<S: SqrtScalar>(
+    out: &mut PoseFactor<S>,
     pre: &Preintegration<S>,
     sqrt_info: &SMatrix<S, 9, 9>,
     noise: &ImuNoise,
@@ -91,12 +114,17 @@ pub fn imu_factor<S: SqrtScalar>(
     fi: &Frame<S>,
     fj: &Frame<S>,
     groups: [(usize, usize); 2],
-) -> Result<PoseFactor<S>, imu::ImuError> {
+) -> Result<(), imu::ImuError> {
     let lin = pre.linearize(fi.jac_state(), fj.jac_state(), gravity);
     let r9 = pre.residual(&fi.state, &fj.state, gravity);
     let bias = BiasResidual::new(&fi.state, &fj.state, noise)?;
-    let mut j = Mat::<S>::zeros(15, 30);
-    let mut r = vec![S::zero(); 15];
+    out.reset(15, 30);
+    let PoseFactor {
+        groups: g,
+        frames,
+        j,
+        r,
+    } = out;
     let lr = sqrt_info * r9;
     let ldi = sqrt_info * lin.d_i;
     let ldj = sqrt_info * lin.d_j;
@@ -115,138 +143,227 @@ pub fn imu_factor<S: SqrtScalar>(
         j[(9 + a, 9 + a)] = -bias.sqrt_info_diag[a];
         j[(9 + a, 15 + 9 + a)] = bias.sqrt_info_diag[a];
     }
-    Ok(PoseFactor {
-        groups: groups.to_vec(),
-        frames: vec![(fi.state.t_ns, 0), (fj.state.t_ns, 0)],
-        j,
-        r,
-    })
+    g.extend_from_slice(&groups);
+    frames.extend_from_slice(&[(fi.state.t_ns, 0), (fj.state.t_ns, 0)]);
+    Ok(())
 }
 
-/// The gauge prior as a pose factor on its frame's 6 pose columns.
-pub fn gauge_factor<S: SqrtScalar>(
+/// The gauge prior as a pose factor on its frame's 6 pose columns, written into `out`.
+pub fn gauge_factor_into<S: SqrtScalar>(
+    out: &mut PoseFactor<S>,
     g: &GaugePrior<S>,
     f: &Frame<S>,
     offset: usize,
-) -> PoseFactor<S> {
+) {
     let (rows, jj, rr) = g.linearize(&f.state.t_w_i);
-    let mut j = Mat::<S>::zeros(rows, POSE_DIM);
-    for a in 0..rows {
-        for c in 0..POSE_DIM {
-            j[(a, c)] = jj[a][c];
+    out.reset(rows, POSE_DIM);
+    for (a, (row, r)) in jj.iter().zip(rr).take(rows).enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            out.j[(a, c)] = *v;
         }
+        out.r[a] = r;
     }
-    PoseFactor {
-        groups: vec![(offset, POSE_DIM)],
-        frames: vec![(g.t_ns, 0)],
-        j,
-        r: rr[..rows].to_vec(),
-    }
+    out.groups.push((offset, POSE_DIM));
+    out.frames.push((g.t_ns, 0));
 }
 
-/// One observation's reprojection at the current estimate with pose Jacobians at the first
-/// estimates: `(r, d_host, d_target, d_lm)`, or `None` if it does not project.
-#[allow(clippy::type_complexity)]
-fn obs_jacobians<S: SqrtScalar>(
-    lmk: &Landmark<S>,
-    o: &Obs<S>,
-    frames: &BTreeMap<i64, Frame<S>>,
-    rig: &CamRig<S>,
-) -> Option<(
+/// The next reusable factor of a pool whose first `*used` entries are taken.
+pub fn next_factor<'a, S: SqrtScalar>(
+    pool: &'a mut Vec<PoseFactor<S>>,
+    used: &mut usize,
+) -> &'a mut PoseFactor<S> {
+    if pool.len() == *used {
+        pool.push(PoseFactor::default());
+    }
+    *used += 1;
+    &mut pool[*used - 1]
+}
+
+/// One observation's `(r, d_host, d_target, d_lm, same frame)`.
+type ObsJacobians<S> = (
     nalgebra::Vector2<S>,
     SMatrix<S, 2, 6>,
     SMatrix<S, 2, 6>,
     SMatrix<S, 2, 3>,
     bool,
-)> {
-    let fh = frames.get(&lmk.host.0)?;
-    let ft = frames.get(&o.t_ns)?;
+);
+
+/// One observation's reprojection at the current estimate with pose Jacobians at the first
+/// estimates: `(r, d_host, d_target, d_lm)`, or `None` if it does not project. `hs`, `ts`:
+/// the host and target slot indices of the cached pairs.
+fn obs_jacobians<S: SqrtScalar>(
+    lmk: &Landmark<S>,
+    o: &Obs<S>,
+    (hs, ts): (usize, usize),
+    pairs: &PairCache<S>,
+    rig: &CamRig<S>,
+) -> Option<ObsJacobians<S>> {
     let same = o.t_ns == lmk.host.0;
-    let (ch, ct) = (lmk.host.1, o.cam);
-    let cur = reproject_inv_dist(
-        &lmk.lm,
-        &fh.state.t_w_i,
-        &ft.state.t_w_i,
-        &rig.t_i_c[ch],
-        &rig.t_i_c[ct],
-        &rig.cams[ct],
-        &o.uv,
-        same,
-    )?;
+    let (cur_pair, lin_pair) = pairs.get(hs, ts, lmk.host.1, o.cam);
+    // with a first estimate the pose Jacobians come from the second evaluation only
+    let fej = !same && lin_pair.is_some();
+    let cam = &rig.cams[o.cam];
+    let cur = reproject_inv_dist_pair(&lmk.lm, cur_pair, cam, &o.uv, !same && !fej)?;
     if cur.p_t.z <= S::zero() {
         return None;
     }
-    let (dh, dt) = if !same && (fh.lin.is_some() || ft.lin.is_some()) {
-        let l = reproject_inv_dist(
-            &lmk.lm,
-            &fh.jac_state().t_w_i,
-            &ft.jac_state().t_w_i,
-            &rig.t_i_c[ch],
-            &rig.t_i_c[ct],
-            &rig.cams[ct],
-            &o.uv,
-            same,
-        )?;
-        (l.d_host, l.d_target)
-    } else {
-        (cur.d_host, cur.d_target)
+    let (dh, dt) = match lin_pair {
+        Some(lp) if fej => {
+            let l = reproject_inv_dist_pair(&lmk.lm, lp, cam, &o.uv, true)?;
+            (l.d_host, l.d_target)
+        }
+        _ => (cur.d_host, cur.d_target),
     };
     Some((cur.r, dh, dt, cur.d_lm, same))
+}
+
+/// The host–target pair parts of every reprojection in the window ([`InvDistPair`]), at the
+/// current estimate and, where a frame has one, at the first estimates: computed once per
+/// pair in use and rebuild, indexed by `(host slot, target slot, host cam, target cam)`;
+/// stamped, so a rebuild touches only the pairs in use and allocates nothing once warm.
+pub struct PairCache<S: SqrtScalar> {
+    nslots: usize,
+    ncam: usize,
+    stamp_now: u32,
+    stamp: Vec<u32>,
+    cur: Vec<InvDistPair<S>>,
+    lin: Vec<Option<InvDistPair<S>>>,
+}
+
+impl<S: SqrtScalar> Default for PairCache<S> {
+    fn default() -> Self {
+        Self {
+            nslots: 0,
+            ncam: 0,
+            stamp_now: 0,
+            stamp: Vec::new(),
+            cur: Vec::new(),
+            lin: Vec::new(),
+        }
+    }
+}
+
+impl<S: SqrtScalar> PairCache<S> {
+    fn idx(&self, hs: usize, ts: usize, ch: usize, ct: usize) -> usize {
+        ((hs * self.nslots + ts) * self.ncam + ch) * self.ncam + ct
+    }
+
+    /// Recomputes the pairs the landmarks' observations use over the frames of `order`.
+    pub fn rebuild<'a>(
+        &mut self,
+        order: &Order,
+        frames: &BTreeMap<i64, Frame<S>>,
+        landmarks: impl IntoIterator<Item = &'a Landmark<S>>,
+        rig: &CamRig<S>,
+    ) where
+        S: 'a,
+    {
+        self.stamp_now = self.stamp_now.wrapping_add(1);
+        if self.stamp_now == 0 {
+            self.stamp.fill(0);
+            self.stamp_now = 1;
+        }
+        self.nslots = order.slots.len();
+        self.ncam = rig.cams.len();
+        let size = self.nslots * self.nslots * self.ncam * self.ncam;
+        if self.stamp.len() < size {
+            self.stamp.resize(size, 0);
+            self.cur.resize(size, InvDistPair::default());
+            self.lin.resize(size, None);
+        }
+        for l in landmarks {
+            let Some(hs) = order.index(l.host.0) else {
+                continue;
+            };
+            let fh = &frames[&l.host.0];
+            for o in &l.obs {
+                let Some(ts) = order.index(o.t_ns) else {
+                    continue;
+                };
+                let i = self.idx(hs, ts, l.host.1, o.cam);
+                if self.stamp[i] == self.stamp_now {
+                    continue;
+                }
+                self.stamp[i] = self.stamp_now;
+                let ft = &frames[&o.t_ns];
+                let (eh, et) = (&rig.t_i_c[l.host.1], &rig.t_i_c[o.cam]);
+                self.cur[i] = InvDistPair::new(&fh.state.t_w_i, &ft.state.t_w_i, eh, et);
+                self.lin[i] = (fh.lin.is_some() || ft.lin.is_some()).then(|| {
+                    InvDistPair::new(&fh.jac_state().t_w_i, &ft.jac_state().t_w_i, eh, et)
+                });
+            }
+        }
+    }
+
+    /// The pair at the current estimate and, if either frame has one, at the first estimates.
+    pub fn get(
+        &self,
+        hs: usize,
+        ts: usize,
+        ch: usize,
+        ct: usize,
+    ) -> (&InvDistPair<S>, Option<&InvDistPair<S>>) {
+        let i = self.idx(hs, ts, ch, ct);
+        debug_assert_eq!(self.stamp[i], self.stamp_now, "pair not rebuilt");
+        (&self.cur[i], self.lin[i].as_ref())
+    }
 }
 
 /// Robust reprojection cost of a landmark at the current estimate (invalid observations cost
 /// nothing; they are removed by the outlier step).
 pub fn landmark_cost<S: SqrtScalar>(
     lmk: &Landmark<S>,
-    frames: &BTreeMap<i64, Frame<S>>,
+    order: &Order,
+    pairs: &PairCache<S>,
     rig: &CamRig<S>,
     w: &VisionWeights,
 ) -> f64 {
-    let Some(fh) = frames.get(&lmk.host.0) else {
+    let Some(hs) = order.index(lmk.host.0) else {
         return 0.0;
     };
     let mut e = 0.0;
     for o in &lmk.obs {
-        let Some(ft) = frames.get(&o.t_ns) else {
+        let Some(ts) = order.index(o.t_ns) else {
             continue;
         };
-        if let Some(p) = reproject_inv_dist(
-            &lmk.lm,
-            &fh.state.t_w_i,
-            &ft.state.t_w_i,
-            &rig.t_i_c[lmk.host.1],
-            &rig.t_i_c[o.cam],
-            &rig.cams[o.cam],
-            &o.uv,
-            true,
-        ) && p.p_t.z > S::zero()
+        let (pair, _) = pairs.get(hs, ts, lmk.host.1, o.cam);
+        if let Some((r, p_t)) =
+            reproject_inv_dist_pair_residual(&lmk.lm, pair, &rig.cams[o.cam], &o.uv)
+            && p_t.z > S::zero()
         {
-            e += w.cost(p.r.norm().f64());
+            e += w.cost(r.norm().f64());
         }
     }
     e
 }
 
 /// Fills and factors `blk` for landmark `lmk` over the frames in `order` (observations in
-/// frames outside `order`, or that do not project, are left out). Returns the robust cost of
+/// frames outside `order`, or that do not project, are left out), with the host–target pairs
+/// of `pairs` (rebuilt over `order`). Returns the robust cost of
 /// the block, or `None` when fewer than two observations remain.
 pub fn fill_block<S: SqrtScalar, B: LandmarkLinearization<S>>(
     blk: &mut B,
     lmk: &Landmark<S>,
-    frames: &BTreeMap<i64, Frame<S>>,
     order: &Order,
+    pairs: &PairCache<S>,
     rig: &CamRig<S>,
     w: &VisionWeights,
-    scratch: &mut Scratch,
+    scratch: &mut Scratch<S>,
 ) -> Option<f64> {
-    order.slot(lmk.host.0)?;
+    let hslot = order.index(lmk.host.0)?;
+    let Scratch {
+        rows,
+        times,
+        offsets,
+        ..
+    } = scratch;
     // observations that project, with their Jacobians
-    let mut rows = Vec::with_capacity(lmk.obs.len());
+    rows.clear();
     for o in &lmk.obs {
-        if order.slot(o.t_ns).is_none() {
+        let Some(tslot) = order.index(o.t_ns) else {
             continue;
-        }
-        if let Some(j) = obs_jacobians(lmk, o, frames, rig) {
+        };
+        if let Some(j) = obs_jacobians(lmk, o, (hslot, tslot), pairs, rig) {
             rows.push((o.t_ns, j));
         }
     }
@@ -254,18 +371,18 @@ pub fn fill_block<S: SqrtScalar, B: LandmarkLinearization<S>>(
         return None;
     }
     // pose slots: distinct frames, ascending time (ascending column offsets)
-    let mut times: Vec<i64> = rows.iter().map(|(t, _)| *t).collect();
+    times.clear();
+    times.extend(rows.iter().map(|(t, _)| *t));
     times.push(lmk.host.0);
     times.sort_unstable();
     times.dedup();
-    let offsets: Vec<usize> = times
-        .iter()
-        .map(|t| order.slot(*t).unwrap().offset)
-        .collect();
+    offsets.clear();
+    offsets.extend(times.iter().map(|t| order.slot(*t).unwrap().offset));
+    let times = &*times;
     let slot_of = |t: i64| times.binary_search(&t).unwrap();
     let hs = slot_of(lmk.host.0);
     let b = blk.block_mut();
-    b.reset(rows.len(), &offsets).ok()?;
+    b.reset(rows.len(), offsets).ok()?;
     let mut cost = 0.0;
     for (i, (t, (r, dh, dt, dl, same))) in rows.iter().enumerate() {
         let n = r.norm().f64();
@@ -288,17 +405,24 @@ pub fn fill_block<S: SqrtScalar, B: LandmarkLinearization<S>>(
     ok.then_some(cost)
 }
 
-/// Factorization scratch of one worker, grown to the largest landmark seen (then reused).
-pub struct Scratch {
+/// Scratch of one worker, grown to the largest landmark seen (then reused): the observation
+/// rows, pose slots and the factorization's stack.
+pub struct Scratch<S: SqrtScalar> {
+    rows: Vec<(i64, ObsJacobians<S>)>,
+    times: Vec<i64>,
+    offsets: Vec<usize>,
     buf: MemBuffer,
     cap_obs: usize,
     /// Time spent in `factor` (landmark elimination) since the last reset, s.
     pub factor_s: f64,
 }
 
-impl Default for Scratch {
+impl<S: SqrtScalar> Default for Scratch<S> {
     fn default() -> Self {
         Self {
+            rows: Vec::new(),
+            times: Vec::new(),
+            offsets: Vec::new(),
             buf: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
             cap_obs: 0,
             factor_s: 0.0,
@@ -339,18 +463,18 @@ impl<S: SqrtScalar> Prior<S> {
     pub fn n(&self) -> usize {
         self.frames.iter().map(|f| f.1).sum()
     }
-    /// The stacked `x ⊟ x⁰` of its frames.
-    pub fn delta(&self, frames: &BTreeMap<i64, Frame<S>>) -> Vec<S> {
-        let mut d = Vec::with_capacity(self.n());
+    /// The stacked `x ⊟ x⁰` of its frames, into `d` (cleared first).
+    pub fn delta_into(&self, frames: &BTreeMap<i64, Frame<S>>, d: &mut Vec<S>) {
+        d.clear();
         for &(t, dim) in &self.frames {
             let f = &frames[&t];
             d.extend(f.delta.iter().take(dim).copied());
         }
-        d
     }
-    /// Cost at the current estimate, f64.
-    pub fn cost(&self, frames: &BTreeMap<i64, Frame<S>>) -> f64 {
-        let d = self.delta(frames);
+    /// Cost at the current estimate, f64 (`d`: a buffer for the stacked offset).
+    pub fn cost(&self, frames: &BTreeMap<i64, Frame<S>>, d: &mut Vec<S>) -> f64 {
+        self.delta_into(frames, d);
+        let d = &*d;
         match &self.form {
             PriorForm::Sqrt { j, r } => {
                 let mut e = 0.0;

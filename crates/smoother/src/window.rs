@@ -154,26 +154,31 @@ pub struct Order {
 }
 
 impl Order {
-    /// The order of `frames` (pose-only frames are 6 columns, full frames `full_dim`).
-    pub fn of<S: SqrtScalar>(frames: &BTreeMap<i64, Frame<S>>, full_dim: usize) -> Self {
-        let dims: Vec<(i64, usize)> = frames
-            .iter()
-            .map(|(&t, f)| (t, if f.full { full_dim } else { POSE_DIM }))
-            .collect();
-        Self::from_dims(&dims)
+    /// Rebuilds this order from `frames` (pose-only frames are 6 columns, full frames
+    /// `full_dim`), reusing its buffer.
+    pub fn set_window<S: SqrtScalar>(&mut self, frames: &BTreeMap<i64, Frame<S>>, full_dim: usize) {
+        self.set(
+            frames
+                .iter()
+                .map(|(&t, f)| (t, if f.full { full_dim } else { POSE_DIM })),
+        );
     }
-    /// The order of `(t_ns, dim)` frames given in column order.
-    pub fn from_dims(frames: &[(i64, usize)]) -> Self {
-        let mut o = Order::default();
-        for &(t_ns, dim) in frames {
-            o.slots.push(Slot {
+    /// Rebuilds this order from `(t_ns, dim)` in column order, reusing its buffer.
+    pub fn set(&mut self, frames: impl IntoIterator<Item = (i64, usize)>) {
+        self.slots.clear();
+        self.n = 0;
+        for (t_ns, dim) in frames {
+            self.slots.push(Slot {
                 t_ns,
-                offset: o.n,
+                offset: self.n,
                 dim,
             });
-            o.n += dim;
+            self.n += dim;
         }
-        o
+    }
+    /// The index of frame `t_ns`'s slot.
+    pub fn index(&self, t_ns: i64) -> Option<usize> {
+        self.slots.binary_search_by_key(&t_ns, |s| s.t_ns).ok()
     }
     /// The slot of frame `t_ns`.
     pub fn slot(&self, t_ns: i64) -> Option<&Slot> {

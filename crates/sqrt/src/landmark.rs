@@ -97,6 +97,16 @@ impl<S: SqrtScalar> LandmarkBlock<S> {
         Ok(b)
     }
 
+    /// Reserves room for `n_obs` observations of `n_poses` poses, so later
+    /// [`reset`](Self::reset)s up to that size allocate nothing (a sliding window bounds both:
+    /// at most one observation per frame and camera).
+    pub fn reserve(&mut self, n_obs: usize, n_poses: usize) {
+        let (_, stride) = layout(n_poses);
+        let need = (2 * n_obs + LM_DIM) * stride;
+        self.data.reserve(need.saturating_sub(self.data.len()));
+        self.poses.reserve(n_poses.saturating_sub(self.poses.len()));
+    }
+
     /// Re-shapes and zeroes the block, reusing its allocation (no allocation once warm).
     pub fn reset(&mut self, n_obs: usize, pose_offsets: &[usize]) -> Result<(), SmootherError> {
         if n_obs < 2 {
@@ -420,6 +430,75 @@ impl<S: SqrtScalar> LandmarkBlock<S> {
         }
     }
 
+    /// `Jp·δx` for one row of the block, gathering `δx` through the pose slots.
+    fn jp_dx(&self, row: &[S], dx: &[S]) -> S {
+        let mut s = zero::<S>();
+        for (k, &o) in self.poses.iter().enumerate() {
+            for c in 0..POSE_DIM {
+                s += row[POSE_DIM * k + c] * dx[o + c];
+            }
+        }
+        s
+    }
+
+    /// The landmark increment `δl = −R⁻¹(Q1ᵀr + Q1ᵀJp·δx)` of
+    /// [`back_substitute`](Self::back_substitute) alone (3 rows of work).
+    pub fn landmark_increment(&self, dx: &[S]) -> Result<Vector3<S>, SmootherError> {
+        if self.state == BlockState::Linearized {
+            return Err(SmootherError::WrongState {
+                op: "landmark_increment",
+                needed: "Factored or Damped",
+                actual: self.state.name(),
+            });
+        }
+        for &o in &self.poses {
+            if o + POSE_DIM > dx.len() {
+                return Err(SmootherError::ColumnsOutOfRange {
+                    what: "landmark_increment",
+                    offset: o,
+                    end: o + POSE_DIM,
+                    n: dx.len(),
+                });
+            }
+        }
+        let rc = self.r_col();
+        let mut rhs = Vector3::<S>::zeros();
+        for i in 0..LM_DIM {
+            let row = self.row(i);
+            rhs[i] = row[rc] + self.jp_dx(row, dx);
+        }
+        let r = self.r_landmark();
+        let mut dl = Vector3::<S>::zeros();
+        for i in (0..LM_DIM).rev() {
+            // R δl = −rhs, solved upwards
+            let mut s = rhs[i];
+            for c in i + 1..LM_DIM {
+                s += r[(i, c)] * dl[c];
+            }
+            let d = r[(i, i)];
+            let x = -s / d;
+            if !x.finite() {
+                return Err(SmootherError::SingularLandmark {
+                    index: i,
+                    value: d.f64(),
+                });
+            }
+            dl[i] = x;
+        }
+        Ok(dl)
+    }
+
+    /// `½‖Q1ᵀr‖²` (f64): the block's model cost decrease at `δx = 0` with the landmark moved
+    /// to its optimum. For an undamped factored block,
+    /// `back_substitute(δx).1 = this − (b_lᵀδx + ½δxᵀH_lδx)` with its RCS part `(H_l, b_l)`, so
+    /// the optimizer gets the whole model decrease from the RCS without a pass over the blocks.
+    pub fn eliminated_decrease(&self) -> f64 {
+        let rc = self.r_col();
+        0.5 * (0..LM_DIM)
+            .map(|i| self.row(i)[rc].f64().powi(2))
+            .sum::<f64>()
+    }
+
     /// Landmark increment `δl = −R⁻¹(Q1ᵀr + Q1ᵀJp·δx)` for the global pose increment `dx`
     /// (seed 001 §3.1.4), and the block's model cost decrease
     /// `E(0) − E_model(δx, δl) = −(Jδ)ᵀ(r + ½Jδ)` of the **undamped** linear model.
@@ -441,40 +520,9 @@ impl<S: SqrtScalar> LandmarkBlock<S> {
                 });
             }
         }
+        let dl = self.landmark_increment(dx)?;
         let (jl, rc) = (self.jl, self.r_col());
-        // Jp·δx for one row, gathering δx through the pose slots.
-        let jp_dx = |row: &[S]| {
-            let mut s = zero::<S>();
-            for (k, &o) in self.poses.iter().enumerate() {
-                for c in 0..POSE_DIM {
-                    s += row[POSE_DIM * k + c] * dx[o + c];
-                }
-            }
-            s
-        };
-        let mut rhs = Vector3::<S>::zeros();
-        for i in 0..LM_DIM {
-            let row = self.row(i);
-            rhs[i] = row[rc] + jp_dx(row);
-        }
-        let r = self.r_landmark();
-        let mut dl = Vector3::<S>::zeros();
-        for i in (0..LM_DIM).rev() {
-            // R δl = −rhs, solved upwards
-            let mut s = rhs[i];
-            for c in i + 1..LM_DIM {
-                s += r[(i, c)] * dl[c];
-            }
-            let d = r[(i, i)];
-            let x = -s / d;
-            if !x.finite() {
-                return Err(SmootherError::SingularLandmark {
-                    index: i,
-                    value: d.f64(),
-                });
-            }
-            dl[i] = x;
-        }
+        let jp_dx = |row: &[S]| self.jp_dx(row, dx);
         let mut dec = zero::<S>();
         for i in 0..self.n_rows() {
             let row = self.row(i);

@@ -35,6 +35,13 @@ pub trait LandmarkLinearization<S: SqrtScalar>: RcsBlock<S> + Default + Send {
     /// Landmark increment for the global pose increment `dx` and the block's model cost
     /// decrease `E(0) − E_model(δ)` (undamped model).
     fn back_substitute(&self, dx: &[S]) -> Result<(Vector3<S>, S), SmootherError>;
+    /// The landmark increment of [`back_substitute`](Self::back_substitute) alone.
+    fn landmark_increment(&self, dx: &[S]) -> Result<Vector3<S>, SmootherError>;
+    /// The block's model cost decrease at `δx = 0` with the landmark at its optimum (f64), so
+    /// that `back_substitute(δx).1 = eliminated_decrease() − (b̃ᵀδx + ½δxᵀH̃δx)` with the
+    /// block's RCS part `(H̃, b̃)`: summed over blocks and combined with the accumulated RCS,
+    /// the optimizer's model decrease needs no second pass over the blocks.
+    fn eliminated_decrease(&self) -> f64;
     /// Number of rows [`write_marg_rows`](Self::write_marg_rows) writes.
     fn n_marg_rows(&self) -> usize;
     /// Writes the rows of the landmark-eliminated system (`Q2ᵀ[Jp | r]` for NS; a square
@@ -65,6 +72,13 @@ impl<S: SqrtScalar> LandmarkLinearization<S> for LandmarkBlock<S> {
     }
     fn back_substitute(&self, dx: &[S]) -> Result<(Vector3<S>, S), SmootherError> {
         LandmarkBlock::back_substitute(self, dx)
+    }
+    fn landmark_increment(&self, dx: &[S]) -> Result<Vector3<S>, SmootherError> {
+        LandmarkBlock::landmark_increment(self, dx)
+    }
+    /// `½‖Q1ᵀr‖²`.
+    fn eliminated_decrease(&self) -> f64 {
+        LandmarkBlock::eliminated_decrease(self)
     }
     fn n_marg_rows(&self) -> usize {
         2 * self.n_obs() - LM_DIM
@@ -313,6 +327,49 @@ impl<S: SqrtScalar> LandmarkLinearization<S> for SchurBlock<S> {
     }
     /// `δl = −H_ll⁻¹(b_l + H_lp δx)` (seed 001 §3.1.4) and `−(Jδ)ᵀ(r + ½Jδ)` over the block's
     /// observation rows.
+    fn landmark_increment(&self, dx: &[S]) -> Result<Vector3<S>, SmootherError> {
+        self.require_factored("landmark_increment")?;
+        let blk = &self.block;
+        let offs = blk.pose_offsets();
+        for &o in offs {
+            if o + POSE_DIM > dx.len() {
+                return Err(SmootherError::ColumnsOutOfRange {
+                    what: "landmark_increment",
+                    offset: o,
+                    end: o + POSE_DIM,
+                    n: dx.len(),
+                });
+            }
+        }
+        let p = blk.n_pose_cols();
+        let mut rhs = self.b_l;
+        for a in 0..LM_DIM {
+            let row = &self.h_lp[a * p..(a + 1) * p];
+            for (k, &o) in offs.iter().enumerate() {
+                for c in 0..POSE_DIM {
+                    rhs[a] += row[POSE_DIM * k + c] * dx[o + c];
+                }
+            }
+        }
+        let dl = -(self.h_ll_inv * rhs);
+        if let Some(i) = (0..LM_DIM).find(|&i| !dl[i].finite()) {
+            return Err(SmootherError::SingularLandmark {
+                index: i,
+                value: self.h_ll_inv[(i, i)].f64(),
+            });
+        }
+        Ok(dl)
+    }
+    /// `½ b_lᵀ H_ll⁻¹ b_l` (`b_l = Jlᵀr`).
+    fn eliminated_decrease(&self) -> f64 {
+        let mut e = 0.0;
+        for i in 0..LM_DIM {
+            for j in 0..LM_DIM {
+                e += self.b_l[i].f64() * self.h_ll_inv[(i, j)].f64() * self.b_l[j].f64();
+            }
+        }
+        0.5 * e
+    }
     fn back_substitute(&self, dx: &[S]) -> Result<(Vector3<S>, S), SmootherError> {
         self.require_factored("back_substitute")?;
         let blk = &self.block;

@@ -179,8 +179,8 @@ fn check_offsets(
 /// Sums one chunk of blocks into its accumulator (zeroed first; sized on first use).
 fn accumulate_chunk<S: SqrtScalar, B: RcsBlock<S>>(ch: &mut Chunk<S>, blocks: &[B], n: usize) {
     if ch.h.nrows() != n {
-        ch.h = Mat::zeros(n, n);
-        ch.b = Mat::zeros(n, 1);
+        crate::util::resize_zeroed(&mut ch.h, n, n);
+        crate::util::resize_zeroed(&mut ch.b, n, 1);
     } else {
         for c in 0..n {
             ch.h.col_as_slice_mut(c)[..=c].fill(zero());
@@ -278,8 +278,8 @@ pub fn accumulate<S: SqrtScalar, B: RcsBlock<S>>(
         stride *= 2;
     }
     if out.h.nrows() != n {
-        out.h = Mat::zeros(n, n);
-        out.b = Mat::zeros(n, 1);
+        crate::util::resize_zeroed(&mut out.h, n, n);
+        crate::util::resize_zeroed(&mut out.b, n, 1);
     }
     if blocks.is_empty() {
         out.h.fill(zero());
@@ -306,6 +306,30 @@ impl<S: SqrtScalar> Rcs<S> {
     /// Number of columns.
     pub fn n(&self) -> usize {
         self.h.nrows()
+    }
+
+    /// The undamped model cost decrease `−(bᵀδx + ½δxᵀHδx)` of increment `dx`, in f64 (the
+    /// lower triangle read). With the blocks' [`eliminated_decrease`] this is the whole
+    /// system's model decrease.
+    ///
+    /// [`eliminated_decrease`]: crate::linearization::LandmarkLinearization::eliminated_decrease
+    pub fn model_decrease(&self, dx: &[S]) -> f64 {
+        let n = self.n();
+        debug_assert_eq!(dx.len(), n);
+        let mut quad = 0.0;
+        let mut lin = 0.0;
+        for c in 0..n {
+            let col = &self.h.col_as_slice(c)[c..];
+            let xc = dx[c].f64();
+            // diagonal once, strictly lower twice
+            let mut s = 0.5 * col[0].f64() * xc;
+            for (k, v) in col[1..].iter().enumerate() {
+                s += v.f64() * dx[c + 1 + k].f64();
+            }
+            quad += xc * s;
+            lin += self.b[(c, 0)].f64() * xc;
+        }
+        -(lin + quad)
     }
 
     /// Adds a dense `(H, b)` term on the contiguous columns `offset..offset+h.nrows()` (a prior
@@ -401,10 +425,13 @@ impl<S: SqrtScalar> Rcs<S> {
 }
 
 /// Reusable buffers of [`solve_damped`].
+/// Buffers grow to the largest system seen and are then reused (one nalgebra matrix per
+/// size seen, since its Cholesky consumes the matrix): no allocation once warm.
 pub struct SolveWorkspace<S: SqrtScalar> {
     faer_a: Mat<S>,
     faer_buf: MemBuffer,
-    na: Option<DMatrix<S>>,
+    faer_cap: usize,
+    na: Vec<DMatrix<S>>,
 }
 
 impl<S: SqrtScalar> Default for SolveWorkspace<S> {
@@ -412,7 +439,8 @@ impl<S: SqrtScalar> Default for SolveWorkspace<S> {
         Self {
             faer_a: Mat::zeros(0, 0),
             faer_buf: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
-            na: None,
+            faer_cap: 0,
+            na: Vec::new(),
         }
     }
 }
@@ -469,13 +497,17 @@ pub fn solve_damped_with<S: SqrtScalar>(
     };
     if use_faer {
         if ws.faer_a.nrows() != n {
-            ws.faer_a = Mat::zeros(n, n);
+            crate::util::resize_zeroed(&mut ws.faer_a, n, n);
+        }
+        if ws.faer_cap < n {
+            // the solve's scratch is far smaller than the factorization's
             let req = faer::linalg::cholesky::ldlt::factor::cholesky_in_place_scratch::<S>(
                 n,
                 Par::Seq,
                 Default::default(),
             );
             ws.faer_buf = MemBuffer::new(req);
+            ws.faer_cap = n;
         }
         let mut a = ws.faer_a.as_mut();
         for c in 0..n {
@@ -509,9 +541,9 @@ pub fn solve_damped_with<S: SqrtScalar>(
             MemStack::new(&mut ws.faer_buf),
         );
     } else {
-        let mut m = match ws.na.take() {
-            Some(m) if m.nrows() == n => m,
-            _ => DMatrix::<S>::zeros(n, n),
+        let mut m = match ws.na.iter().position(|m| m.nrows() == n) {
+            Some(i) => ws.na.swap_remove(i),
+            None => DMatrix::<S>::zeros(n, n),
         };
         for c in 0..n {
             for r in c..n {
@@ -532,7 +564,7 @@ pub fn solve_damped_with<S: SqrtScalar>(
             }
             chol.solve_mut(&mut rhs);
         }
-        ws.na = Some(chol.unpack_dirty());
+        ws.na.push(chol.unpack_dirty());
         if !ok {
             return Err(SmootherError::NonFinite {
                 n,

@@ -6,7 +6,17 @@
 use crate::SqrtScalar;
 use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
-use faer::{Accum, MatMut, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
+
+/// Resizes `m` to `nrows × ncols` and zeroes it, re-allocating only when the capacity is
+/// exceeded (then with headroom), so a window whose size varies frame to frame settles on
+/// buffers it reuses.
+pub fn resize_zeroed<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols: usize) {
+    // a no-op when the capacity suffices
+    m.reserve(nrows.next_multiple_of(16), ncols.next_multiple_of(16));
+    m.resize_with(nrows, ncols, |_, _| zero());
+    m.fill(zero());
+}
 
 /// √x.
 #[inline(always)]

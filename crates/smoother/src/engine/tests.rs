@@ -181,10 +181,11 @@ fn total<B: LandmarkLinearization<f64>>(
 fn check_ns_sc(vio: bool) {
     let mut ns = window::<LandmarkBlock<f64>>(MargKind::Sqrt, vio);
     let mut sc = window::<SchurBlock<f64>>(MargKind::Sqrt, vio);
-    let lin_ns = ns.linearize().unwrap();
-    let lin_sc = sc.linearize().unwrap();
-    ns.build_rcs(&lin_ns).unwrap();
-    sc.build_rcs(&lin_sc).unwrap();
+    let (mut lin_ns, mut lin_sc) = (Linearization::default(), Linearization::default());
+    ns.linearize(&mut lin_ns).unwrap();
+    sc.linearize(&mut lin_sc).unwrap();
+    ns.build_rcs(&mut lin_ns).unwrap();
+    sc.build_rcs(&mut lin_sc).unwrap();
     let n = lin_ns.order.n;
     assert_eq!(n, lin_sc.order.n);
     assert!(
@@ -210,6 +211,26 @@ fn check_ns_sc(vio: bool) {
     let (l_ns, dl_ns) = total(&ns, &lin_ns, &dx);
     let (l_sc, dl_sc) = total(&sc, &lin_sc, &dx);
     assert!(l_ns > 0.0);
+    // the optimizer's shortcut: the blocks' decrease at δx = 0 plus the RCS quadratic model
+    for (e, lin, l) in [(&ns.rcs, &lin_ns, l_ns), (&sc.rcs, &lin_sc, l_sc)] {
+        let fast = lin.eliminated_decrease + e.model_decrease(&dx);
+        assert!(
+            rel(fast, l) < 1e-8,
+            "model decrease from the RCS {fast} vs by rows {l}"
+        );
+    }
+    fn increments_match<B: LandmarkLinearization<f64>>(
+        e: &Engine<f64, B>,
+        dls: &[Vector3<f64>],
+        dx: &[f64],
+    ) {
+        for (blk, want) in e.blocks[..e.block_ids.len()].iter().zip(dls) {
+            let d = blk.landmark_increment(dx).unwrap();
+            assert!((d - want).norm() < 1e-12 * (1.0 + d.norm()));
+        }
+    }
+    increments_match(&ns, &dl_ns, &dx);
+    increments_match(&sc, &dl_sc, &dx);
     assert!(rel(l_ns, l_sc) < 1e-8, "model cost change {l_ns} vs {l_sc}");
     for (a, b) in dl_ns.iter().zip(&dl_sc) {
         assert!((a - b).norm() < 1e-8 * (1.0 + a.norm()), "{a} vs {b}");
@@ -272,5 +293,135 @@ fn flat_qr_and_schur_marginalization_agree() {
             "vio={vio}: b differs {dbm:e} of {bm:e}"
         );
         assert_eq!(q.frames.len(), s.frames.len());
+    }
+}
+
+/// Counts the allocations of the current thread while a closure runs.
+mod counting {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    struct Counting;
+    static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+    thread_local! {
+        static ON: Cell<bool> = const { Cell::new(false) };
+    }
+    fn note() {
+        // `try_with`: the allocator may run while thread-locals are torn down
+        if ON.try_with(|c| c.get()).unwrap_or(false) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            note();
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+            note();
+            unsafe { System.alloc_zeroed(l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+            note();
+            unsafe { System.realloc(p, l, n) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            unsafe { System.dealloc(p, l) }
+        }
+    }
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    /// Allocations made by this thread while `f` runs.
+    pub fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
+        let before = ALLOCS.load(Ordering::Relaxed);
+        ON.with(|c| c.set(true));
+        let r = f();
+        ON.with(|c| c.set(false));
+        (r, ALLOCS.load(Ordering::Relaxed) - before)
+    }
+}
+
+/// Allocations per frame of the estimator's numerical path (LM with linearization, RCS,
+/// solve, back-substitution and cost; outlier removal; marginalization) over the frames of a
+/// simulated stereo VIO stream once the window is full, and of the window bookkeeping.
+fn steady_state_allocations<S: SqrtScalar>(marg: MargKind) -> (Vec<usize>, Vec<usize>) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("stream");
+    let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
+    sc.duration_s = Some(16.0);
+    sc.seed = 5;
+    sim::simulate(&sc, &path, &|_, _| {}).unwrap();
+    let ds = datasets::Dataset::open(&path).unwrap();
+    let rig = ds.info().rig.clone().unwrap();
+    let rows = trajectory::read_euroc_states(ds.info().ground_truth.as_ref().unwrap()).unwrap();
+    let cams = CamRig {
+        cams: rig.cameras.iter().map(|c| c.camera.cast()).collect(),
+        t_i_c: rig.cameras.iter().map(|c| c.t_i_c.cast::<S>()).collect(),
+    };
+    let cfg = SmootherConfig {
+        marg,
+        ..Default::default()
+    };
+    let noise = rig.imu.as_ref().map(|i| i.noise);
+    let mut e = Engine::<S, LandmarkBlock<S>>::new(
+        cfg,
+        cams,
+        noise,
+        false,
+        rig.time_offset_ns,
+        Some(backend::GroundTruth::new(rows)),
+    );
+    let (mut numeric, mut bookkeeping) = (Vec::new(), Vec::new());
+    let mut nframe = 0;
+    for m in ds.measurements().unwrap() {
+        match m.unwrap() {
+            measurement::Measurement::Imu(s) => e.add_imu(&s).unwrap(),
+            measurement::Measurement::Features(f) => {
+                nframe += 1;
+                if nframe <= 120 {
+                    e.add_frame(&f).unwrap();
+                    continue;
+                }
+                // `add_frame`, stage by stage
+                let t = f.t_ns + e.time_offset_ns;
+                let (_, a_book) = counting::count(|| {
+                    let s = e.predict(t).unwrap();
+                    e.frames.insert(t, Frame::new(s, true));
+                    e.add_observations(t, &f);
+                    e.keyframe_and_triangulate(t);
+                });
+                let (_, a_num) = counting::count(|| {
+                    e.optimize().unwrap();
+                    e.remove_outliers();
+                    e.marginalize().unwrap();
+                });
+                numeric.push(a_num);
+                bookkeeping.push(a_book);
+            }
+            _ => {}
+        }
+    }
+    (numeric, bookkeeping)
+}
+
+#[test]
+fn numerical_path_allocates_nothing_once_warm() {
+    for (name, (num, book)) in [
+        ("f32", steady_state_allocations::<f32>(MargKind::Sqrt)),
+        ("f64", steady_state_allocations::<f64>(MargKind::Sqrt)),
+    ] {
+        assert!(num.len() > 30, "{name}: {} steady frames", num.len());
+        let total: usize = num.iter().sum();
+        let frames_alloc = num.iter().filter(|&&a| a > 0).count();
+        // the bookkeeping (new frame, tracks and landmarks in B-tree maps) still allocates
+        eprintln!(
+            "{name}: numerical path {total} allocations in {} frames ({frames_alloc} frames \
+             allocating); bookkeeping {:.1} allocations per frame",
+            num.len(),
+            book.iter().sum::<usize>() as f64 / book.len() as f64
+        );
+        assert_eq!(total, 0, "{name}: per-frame allocations {num:?}");
     }
 }
