@@ -8,7 +8,9 @@ use crate::problem::{
     gauge_directions, gauge_factor_into, imu_factor_into, landmark_cost, next_factor,
 };
 use crate::triangulate::triangulate;
-use crate::window::{FULL_DIM, Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM};
+use crate::window::{
+    FULL_DIM, Frame, Frames, GaugePrior, Landmark, Obs, ObsPool, Order, POSE_DIM, SortedMap,
+};
 use backend::{Diagnostics, GaugeDeltas, GaugeEntry, GroundTruth, StageClock};
 use factors::InvDistLandmark;
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -23,7 +25,6 @@ use sqrt::SqrtScalar;
 use sqrt::linearization::LandmarkLinearization;
 use sqrt::marg::{RankThreshold, SqrtPrior};
 use sqrt::rcs::{Rcs, RcsWorkspace, SolveWorkspace, accumulate, solve_damped};
-use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Mutex;
 
 /// Why a frame could not be processed.
@@ -46,14 +47,16 @@ pub struct Engine<S: SqrtScalar, B: LandmarkLinearization<S>> {
     time_offset_ns: i64,
     gt: Option<GroundTruth>,
     imu_buf: Vec<ImuSample>,
-    frames: BTreeMap<i64, Frame<S>>,
-    preint: BTreeMap<i64, (Preintegration<S>, SMatrix<S, 9, 9>)>,
-    landmarks: BTreeMap<u64, Landmark<S>>,
-    tracks: BTreeMap<u64, Vec<Obs<S>>>,
+    frames: Frames<S>,
+    preint: SortedMap<i64, (Preintegration<S>, SMatrix<S, 9, 9>)>,
+    landmarks: SortedMap<u64, Landmark<S>>,
+    tracks: SortedMap<u64, Vec<Obs<S>>>,
+    obs_pool: ObsPool<S>,
     prior: Option<Prior<S>>,
     gauge: Option<GaugePrior<S>>,
     frames_after_kf: usize,
-    current_ids: BTreeSet<u64>,
+    /// Feature ids of the newest frame, sorted.
+    current_ids: Vec<u64>,
     blocks: Vec<B>,
     block_ids: Vec<u64>,
     block_ok: Vec<bool>,
@@ -185,6 +188,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 .expect("rayon pool")
         });
         let nscratch = cfg.threads.max(1);
+        // one observation per frame and camera (one spare frame)
+        let obs_cap = (cfg.max_states + cfg.max_kfs + 2) * rig.cams.len();
         Self {
             full_dim: if vo { POSE_DIM } else { FULL_DIM },
             cfg,
@@ -195,14 +200,15 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             time_offset_ns,
             gt,
             imu_buf: Vec::new(),
-            frames: BTreeMap::new(),
-            preint: BTreeMap::new(),
-            landmarks: BTreeMap::new(),
-            tracks: BTreeMap::new(),
+            frames: SortedMap::new(),
+            preint: SortedMap::new(),
+            landmarks: SortedMap::new(),
+            tracks: SortedMap::new(),
+            obs_pool: ObsPool::new(obs_cap),
             prior: None,
             gauge: None,
             frames_after_kf: 0,
-            current_ids: BTreeSet::new(),
+            current_ids: Vec::new(),
             blocks: Vec::new(),
             block_ids: Vec::new(),
             block_ok: Vec::new(),
@@ -480,19 +486,26 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                     cam,
                     uv: Vector2::new(S::c(o.uv[0]), S::c(o.uv[1])),
                 };
-                self.current_ids.insert(o.id);
+                self.current_ids.push(o.id);
                 if let Some(l) = self.landmarks.get_mut(&o.id) {
                     if !l.obs.iter().any(|x| x.t_ns == t && x.cam == cam) {
                         l.obs.push(ob);
                     }
+                } else if let Some(tr) = self.tracks.get_mut(&o.id) {
+                    tr.push(ob);
                 } else {
-                    self.tracks.entry(o.id).or_default().push(ob);
+                    let mut tr = self.obs_pool.take();
+                    tr.push(ob);
+                    self.tracks.insert(o.id, tr);
                 }
             }
         }
+        self.current_ids.sort_unstable();
+        self.current_ids.dedup();
         // tracks not seen now can never be triangulated at a keyframe: drop them
-        let cur = &self.current_ids;
-        self.tracks.retain(|id, _| cur.contains(id));
+        let (cur, pool) = (&self.current_ids, &mut self.obs_pool);
+        self.tracks
+            .retain_recycle(|id, _| cur.binary_search(id).is_ok(), |v| pool.give(v));
     }
 
     fn keyframe_and_triangulate(&mut self, t: i64) {
@@ -570,9 +583,10 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             if !ok {
                 continue;
             }
-            let tr = self.tracks.remove(&id).unwrap();
-            let mut obs = vec![host];
-            obs.extend(tr.into_iter().filter(|o| !(o.t_ns == t && o.cam == 0)));
+            // the track's vector becomes the landmark's, host observation first
+            let mut obs = self.tracks.remove(&id).unwrap();
+            obs.retain(|o| !(o.t_ns == t && o.cam == 0));
+            obs.insert(0, host);
             self.landmarks.insert(id, Landmark::new((t, 0), lm, obs));
             made += 1;
         }
@@ -1086,7 +1100,9 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             }
         }
         for id in dead.iter() {
-            self.landmarks.remove(id);
+            if let Some(l) = self.landmarks.remove(id) {
+                self.obs_pool.give(l.obs);
+            }
         }
         self.diag.count("outlier_observations", bad_obs);
         self.diag.count("outlier_landmarks", bad_lm);
@@ -1199,7 +1215,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 .iter()
                 .filter(|(id, l)| {
                     has(drop_kf, l.host.0)
-                        || (self.cfg.marg_lost_landmarks && !self.current_ids.contains(id))
+                        || (self.cfg.marg_lost_landmarks
+                            && self.current_ids.binary_search(id).is_err())
                 })
                 .map(|(id, _)| *id),
         );
@@ -1455,17 +1472,22 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             .unwrap();
         self.preint.retain(|t, _| *t >= first_full);
         for id in lm_marg.iter() {
-            self.landmarks.remove(id);
+            if let Some(l) = self.landmarks.remove(id) {
+                self.obs_pool.give(l.obs);
+            }
         }
-        let frames = &self.frames;
+        let (frames, pool) = (&self.frames, &mut self.obs_pool);
         let min_obs = self.cfg.min_landmark_obs;
         let mut dropped = 0u64;
-        self.landmarks.retain(|_, l| {
-            l.obs.retain(|o| frames.contains_key(&o.t_ns));
-            let keep = frames.contains_key(&l.host.0) && l.obs.len() >= min_obs;
-            dropped += u64::from(!keep);
-            keep
-        });
+        self.landmarks.retain_recycle(
+            |_, l| {
+                l.obs.retain(|o| frames.contains_key(&o.t_ns));
+                let keep = frames.contains_key(&l.host.0) && l.obs.len() >= min_obs;
+                dropped += u64::from(!keep);
+                keep
+            },
+            |l| pool.give(l.obs),
+        );
         self.diag
             .count("landmarks_marginalized", lm_marg.len() as u64);
         self.diag.count("landmarks_dropped_at_marg", dropped);
@@ -1498,10 +1520,10 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         // 1. the oldest keyframe whose hosted landmarks are mostly not tracked any more
         for &t in cands {
             let (mut hosted, mut tracked) = (0usize, 0usize);
-            for (id, l) in &self.landmarks {
+            for (id, l) in self.landmarks.iter() {
                 if l.host.0 == t {
                     hosted += 1;
-                    tracked += usize::from(self.current_ids.contains(id));
+                    tracked += usize::from(self.current_ids.binary_search(id).is_ok());
                 }
             }
             if hosted == 0 || (tracked as f64) < self.cfg.kf_marg_feature_ratio * hosted as f64 {

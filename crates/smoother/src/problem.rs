@@ -2,7 +2,7 @@
 //! dense pose factors (IMU, bias random walk, gauge prior) and the marginalization prior; the
 //! cost of the current estimate.
 
-use crate::window::{Frame, GaugePrior, Landmark, Obs, Order, POSE_DIM};
+use crate::window::{Frame, Frames, GaugePrior, Landmark, Obs, Order, POSE_DIM};
 use camera::Camera;
 use factors::{InvDistPair, Loss, reproject_inv_dist_pair, reproject_inv_dist_pair_residual};
 use faer::Mat;
@@ -12,7 +12,6 @@ use imu::{BiasResidual, ImuNoise, NavState, Preintegration};
 use nalgebra::{SMatrix, Vector3};
 use sqrt::SqrtScalar;
 use sqrt::linearization::LandmarkLinearization;
-use std::collections::BTreeMap;
 
 /// Fixed camera calibration in the run precision.
 #[derive(Clone, Debug)]
@@ -252,7 +251,7 @@ impl<S: SqrtScalar> PairCache<S> {
     pub fn rebuild<'a>(
         &mut self,
         order: &Order,
-        frames: &BTreeMap<i64, Frame<S>>,
+        frames: &Frames<S>,
         landmarks: impl IntoIterator<Item = &'a Landmark<S>>,
         rig: &CamRig<S>,
     ) where
@@ -464,7 +463,7 @@ impl<S: SqrtScalar> Prior<S> {
         self.frames.iter().map(|f| f.1).sum()
     }
     /// The stacked `x ⊟ x⁰` of its frames, into `d` (cleared first).
-    pub fn delta_into(&self, frames: &BTreeMap<i64, Frame<S>>, d: &mut Vec<S>) {
+    pub fn delta_into(&self, frames: &Frames<S>, d: &mut Vec<S>) {
         d.clear();
         for &(t, dim) in &self.frames {
             let f = &frames[&t];
@@ -472,7 +471,7 @@ impl<S: SqrtScalar> Prior<S> {
         }
     }
     /// Cost at the current estimate, f64 (`d`: a buffer for the stacked offset).
-    pub fn cost(&self, frames: &BTreeMap<i64, Frame<S>>, d: &mut Vec<S>) -> f64 {
+    pub fn cost(&self, frames: &Frames<S>, d: &mut Vec<S>) -> f64 {
         self.delta_into(frames, d);
         let d = &*d;
         match &self.form {
@@ -516,7 +515,7 @@ impl<S: SqrtScalar> Prior<S> {
 /// `δv = a × v`), each scaled to unit norm, in the prior's column order.
 pub fn gauge_directions<S: SqrtScalar>(
     prior_frames: &[(i64, usize)],
-    frames: &BTreeMap<i64, Frame<S>>,
+    frames: &Frames<S>,
 ) -> [Vec<f64>; 6] {
     let mut dirs: [Vec<f64>; 6] = Default::default();
     for (k, d) in dirs.iter_mut().enumerate() {

@@ -6,7 +6,6 @@ use geometry::{SE3, SO3};
 use imu::NavState;
 use nalgebra::{SVector, Vector2, Vector3};
 use sqrt::SqrtScalar;
-use std::collections::BTreeMap;
 
 /// Dimension of a frame whose velocity and biases are still in the window (VIO).
 pub const FULL_DIM: usize = 15;
@@ -156,7 +155,7 @@ pub struct Order {
 impl Order {
     /// Rebuilds this order from `frames` (pose-only frames are 6 columns, full frames
     /// `full_dim`), reusing its buffer.
-    pub fn set_window<S: SqrtScalar>(&mut self, frames: &BTreeMap<i64, Frame<S>>, full_dim: usize) {
+    pub fn set_window<S: SqrtScalar>(&mut self, frames: &Frames<S>, full_dim: usize) {
         self.set(
             frames
                 .iter()
@@ -232,5 +231,173 @@ impl<S: SqrtScalar> GaugePrior<S> {
             r[3] = w * dphi[2];
             (4, j, r)
         }
+    }
+}
+
+/// An ordered map on a sorted vector: the window's frames, landmarks and tracks. Keys arrive
+/// in increasing order (time stamps, front-end ids), so inserts append; lookups are binary
+/// searches; iteration is in key order like a `BTreeMap`'s (so reductions over it are
+/// deterministic). Unlike a B-tree it keeps its capacity, so a full window allocates nothing.
+#[derive(Clone, Debug)]
+pub struct SortedMap<K, V> {
+    v: Vec<(K, V)>,
+}
+
+impl<K, V> Default for SortedMap<K, V> {
+    fn default() -> Self {
+        Self { v: Vec::new() }
+    }
+}
+
+impl<K: Ord + Copy, V> SortedMap<K, V> {
+    /// An empty map.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    fn find(&self, k: &K) -> Result<usize, usize> {
+        self.v.binary_search_by(|(a, _)| a.cmp(k))
+    }
+    /// Number of entries.
+    pub fn len(&self) -> usize {
+        self.v.len()
+    }
+    /// No entries.
+    pub fn is_empty(&self) -> bool {
+        self.v.is_empty()
+    }
+    /// The value of `k`.
+    pub fn get(&self, k: &K) -> Option<&V> {
+        self.find(k).ok().map(|i| &self.v[i].1)
+    }
+    /// The value of `k`, mutable.
+    pub fn get_mut(&mut self, k: &K) -> Option<&mut V> {
+        self.find(k).ok().map(|i| &mut self.v[i].1)
+    }
+    /// `k` is present.
+    pub fn contains_key(&self, k: &K) -> bool {
+        self.find(k).is_ok()
+    }
+    /// Inserts or replaces; returns the old value.
+    pub fn insert(&mut self, k: K, val: V) -> Option<V> {
+        match self.find(&k) {
+            Ok(i) => Some(std::mem::replace(&mut self.v[i].1, val)),
+            Err(i) => {
+                self.v.insert(i, (k, val));
+                None
+            }
+        }
+    }
+    /// Removes `k`; returns its value.
+    pub fn remove(&mut self, k: &K) -> Option<V> {
+        self.find(k).ok().map(|i| self.v.remove(i).1)
+    }
+    /// Keeps the entries for which `keep` holds, handing the others to `recycle`.
+    pub fn retain_recycle(
+        &mut self,
+        mut keep: impl FnMut(&K, &mut V) -> bool,
+        mut recycle: impl FnMut(V),
+    ) {
+        for (_, val) in self.v.extract_if(.., |(k, val)| !keep(k, val)) {
+            recycle(val);
+        }
+    }
+    /// Keeps the entries for which `keep` holds.
+    pub fn retain(&mut self, keep: impl FnMut(&K, &mut V) -> bool) {
+        self.retain_recycle(keep, drop);
+    }
+    /// Entries in key order.
+    pub fn iter(&self) -> impl DoubleEndedIterator<Item = (&K, &V)> + ExactSizeIterator {
+        self.v.iter().map(|(k, v)| (k, v))
+    }
+    /// Entries in key order, values mutable.
+    pub fn iter_mut(&mut self) -> impl DoubleEndedIterator<Item = (&K, &mut V)> {
+        self.v.iter_mut().map(|(k, v)| (&*k, v))
+    }
+    /// Keys in order.
+    pub fn keys(&self) -> impl DoubleEndedIterator<Item = &K> + ExactSizeIterator {
+        self.v.iter().map(|(k, _)| k)
+    }
+    /// Values in key order.
+    pub fn values(&self) -> impl DoubleEndedIterator<Item = &V> + ExactSizeIterator {
+        self.v.iter().map(|(_, v)| v)
+    }
+    /// Values in key order, mutable.
+    pub fn values_mut(&mut self) -> impl DoubleEndedIterator<Item = &mut V> {
+        self.v.iter_mut().map(|(_, v)| v)
+    }
+}
+
+impl<K: Ord + Copy, V> std::ops::Index<&K> for SortedMap<K, V> {
+    type Output = V;
+    fn index(&self, k: &K) -> &V {
+        self.get(k).expect("key present in the window map")
+    }
+}
+
+/// The window's frames by time stamp.
+pub type Frames<S> = SortedMap<i64, Frame<S>>;
+
+/// A pool of observation vectors (capacity for a whole window's observations of one landmark),
+/// recycled from dropped tracks and landmarks so new ones allocate nothing once warm.
+#[derive(Debug, Default)]
+pub struct ObsPool<S: SqrtScalar> {
+    free: Vec<Vec<Obs<S>>>,
+    cap: usize,
+}
+
+impl<S: SqrtScalar> ObsPool<S> {
+    /// A pool whose vectors hold `cap` observations.
+    pub fn new(cap: usize) -> Self {
+        Self {
+            free: Vec::new(),
+            cap,
+        }
+    }
+    /// An empty vector.
+    pub fn take(&mut self) -> Vec<Obs<S>> {
+        self.free
+            .pop()
+            .unwrap_or_else(|| Vec::with_capacity(self.cap))
+    }
+    /// Returns a vector to the pool.
+    pub fn give(&mut self, mut v: Vec<Obs<S>>) {
+        v.clear();
+        self.free.push(v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    #[test]
+    fn sorted_map_behaves_like_a_btree_map() {
+        let mut m = SortedMap::new();
+        let mut b = BTreeMap::new();
+        // inserts out of order, replacements, removals, retain: same contents and order
+        for (i, k) in [5u64, 1, 9, 3, 7, 3, 11, 0].iter().enumerate() {
+            assert_eq!(m.insert(*k, i), b.insert(*k, i));
+        }
+        assert_eq!(m.remove(&9), b.remove(&9));
+        assert_eq!(m.remove(&42), b.remove(&42));
+        m.retain(|k, v| {
+            *v += 1;
+            k % 2 == 1
+        });
+        b.retain(|k, v| {
+            *v += 1;
+            k % 2 == 1
+        });
+        let got: Vec<(u64, usize)> = m.iter().map(|(k, v)| (*k, *v)).collect();
+        let want: Vec<(u64, usize)> = b.iter().map(|(k, v)| (*k, *v)).collect();
+        assert_eq!(got, want);
+        assert_eq!(m.len(), b.len());
+        assert_eq!(m[&5], b[&5]);
+        assert_eq!(m.keys().next_back(), b.keys().next_back());
+        assert!(m.contains_key(&7) && !m.contains_key(&0));
+        let mut gone = Vec::new();
+        m.retain_recycle(|k, _| *k > 3, |v| gone.push(v));
+        assert_eq!(gone, vec![b[&1], b[&3]]);
     }
 }

@@ -261,6 +261,7 @@ fn flat_qr_and_schur_marginalization_agree() {
         }
         // odd landmarks are lost: marginalized with their observations
         for e in [&mut q.current_ids, &mut s.current_ids] {
+            // (stays sorted)
             e.retain(|id| id % 2 == 0);
         }
         q.marginalize().unwrap();
@@ -345,7 +346,8 @@ mod counting {
 
 /// Allocations per frame of the estimator's numerical path (LM with linearization, RCS,
 /// solve, back-substitution and cost; outlier removal; marginalization) over the frames of a
-/// simulated stereo VIO stream once the window is full, and of the window bookkeeping.
+/// simulated stereo VIO stream once the window is full, and of the window bookkeeping (IMU
+/// prediction, observations, keyframe and triangulation).
 fn steady_state_allocations<S: SqrtScalar>(marg: MargKind) -> (Vec<usize>, Vec<usize>) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("stream");
@@ -415,7 +417,6 @@ fn numerical_path_allocates_nothing_once_warm() {
         assert!(num.len() > 30, "{name}: {} steady frames", num.len());
         let total: usize = num.iter().sum();
         let frames_alloc = num.iter().filter(|&&a| a > 0).count();
-        // the bookkeeping (new frame, tracks and landmarks in B-tree maps) still allocates
         eprintln!(
             "{name}: numerical path {total} allocations in {} frames ({frames_alloc} frames \
              allocating); bookkeeping {:.1} allocations per frame",
@@ -423,5 +424,11 @@ fn numerical_path_allocates_nothing_once_warm() {
             book.iter().sum::<usize>() as f64 / book.len() as f64
         );
         assert_eq!(total, 0, "{name}: per-frame allocations {num:?}");
+        // the window maps and the observation pool only grow to new high-water marks
+        let book_total: usize = book.iter().sum();
+        assert!(
+            2 * book_total < book.len(),
+            "{name}: bookkeeping allocations {book:?}"
+        );
     }
 }
