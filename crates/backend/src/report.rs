@@ -88,6 +88,10 @@ pub struct RunInfo {
     pub vo: bool,
     /// Alignment for the ATE.
     pub align: AlignMode,
+    /// Alignment for the NEES: `none` when the back end started from ground truth (its frame
+    /// is the ground truth's, and an alignment would move the tightly known first poses; OpenVINS
+    /// reports its NEES unaligned too), else the ATE's.
+    pub nees_align: AlignMode,
     /// Reader fault counts (item kind → count).
     pub faults: BTreeMap<String, u64>,
     /// The effective configuration.
@@ -231,6 +235,16 @@ impl RunReport {
                         nees = ev.report.nees;
                     }
                     Err(e) => eval_error = Some(e.to_string()),
+                }
+                if nees.is_some() && info.nees_align != info.align {
+                    let opt = EvalOptions {
+                        align: info.nees_align,
+                        ..EvalOptions::default()
+                    };
+                    match eval::evaluate(gt, &est, &opt) {
+                        Ok(ev) => nees = ev.report.nees,
+                        Err(e) => eval_error = Some(format!("NEES: {e}")),
+                    }
                 }
             }
         }
@@ -397,6 +411,7 @@ mod tests {
             precision: "f32".into(),
             vo: false,
             align: AlignMode::Se3,
+            nees_align: AlignMode::None,
             faults: [("duplicate IMU time stamps".to_string(), 2)].into(),
             config: serde_json::json!({"smoother": {"max_kfs": 7}}),
         };
@@ -417,6 +432,8 @@ mod tests {
         assert!(v["ate"]["rmse_m"].as_f64().unwrap() < 1e-6);
         assert!(v["ate"]["rmse_deg"].as_f64().unwrap() < 1e-3);
         assert!(v["nees"]["pos"].is_number());
+        // the NEES is taken with its own alignment (none: the run started from ground truth)
+        assert_eq!(v["nees"]["align"], "none");
         assert_eq!(v["outliers"], serde_json::json!({"outliers_removed": 4}));
         assert_eq!(v["counters"]["keyframes"], 5);
         let g = &v["gauge"][0];

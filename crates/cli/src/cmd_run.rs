@@ -366,6 +366,11 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         precision: S::NAME.to_string(),
         vo,
         align: cfg.run.align,
+        nees_align: if init_gt {
+            AlignMode::None
+        } else {
+            cfg.run.align
+        },
         faults,
         config: serde_json::to_value(cfg).map_err(CliError::msg)?,
     };
