@@ -10,7 +10,7 @@ use geometry::Scalar;
 use nalgebra::Matrix3;
 use serde::Serialize;
 use std::collections::BTreeMap;
-use trajectory::{PoseCov, StampedPose, Trajectory};
+use trajectory::{PoseCov, StampedCov6, StampedPose, Trajectory};
 
 /// Summary of per-frame times, ms.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -182,6 +182,34 @@ pub fn pose_cov(r: &Matrix3<f64>, c: &[[f64; 6]; 6]) -> PoseCov {
     let p = block(0);
     let arr = |m: Matrix3<f64>| std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
     (arr(th), arr(p))
+}
+
+/// An [`Estimate::pose_cov`] as OpenVINS's 6×6 `[θ, p]` covariance (body-frame orientation
+/// error `θ = Rᵀδφ`, cross terms kept): `Σ' = T Σ Tᵀ` with `T = [[0, Rᵀ], [I, 0]]`.
+pub fn pose_cov6(r: &Matrix3<f64>, c: &[[f64; 6]; 6]) -> [[f64; 6]; 6] {
+    let mut t = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+    t.fixed_view_mut::<3, 3>(0, 3).copy_from(&r.transpose());
+    t.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&Matrix3::identity());
+    let s = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|i, j| c[i][j]);
+    let o = t * s * t.transpose();
+    std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (o[(i, j)] + o[(j, i)])))
+}
+
+/// The estimates' pose covariances in OpenVINS's `[θ, p]` form, when every estimate has one.
+pub fn estimates_cov6<S: Scalar>(estimates: &[Estimate<S>]) -> Option<Vec<StampedCov6>> {
+    (!estimates.is_empty() && estimates.iter().all(|e| e.pose_cov.is_some())).then(|| {
+        estimates
+            .iter()
+            .map(|e| StampedCov6 {
+                t_ns: e.t_ns,
+                cov: pose_cov6(
+                    &e.state.t_w_i.cast::<f64>().r.matrix(),
+                    e.pose_cov.as_ref().expect("checked"),
+                ),
+            })
+            .collect()
+    })
 }
 
 impl RunReport {

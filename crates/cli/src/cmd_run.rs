@@ -82,9 +82,17 @@ pub struct RunArgs {
     /// Alignment for the report's ATE: none, se3 or posyaw [default: se3].
     #[arg(long, value_name = "none|se3|posyaw")]
     pub align: Option<AlignMode>,
-    /// Write the per-frame (online) estimates as a TUM trajectory.
+    /// Write the per-frame (online) estimates as a trajectory (see --out-traj-format).
     #[arg(long, value_name = "FILE")]
     pub out_traj: Option<PathBuf>,
+    /// Format of --out-traj: tum (8 columns) or openvins (20 columns with the orientation and
+    /// position covariances, when the back end has them; `rootvio eval` reads both).
+    #[arg(long, value_enum, default_value = "tum", value_name = "tum|openvins")]
+    pub out_traj_format: OutTrajFormat,
+    /// Write OpenVINS's pose covariance file (`t` + upper triangle of the 6×6 `[θ, p]`
+    /// covariance per estimate), as `rootvio eval --est-cov` reads it.
+    #[arg(long, value_name = "FILE")]
+    pub out_cov: Option<PathBuf>,
     /// Write the JSON run report.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
@@ -194,6 +202,15 @@ pub fn load_calib(path: &Path) -> Result<calib::Rig, CliError> {
         calib::load_kalibr(path, imu.as_deref())
     }
     .map_err(CliError::msg)
+}
+
+/// Formats of `--out-traj`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OutTrajFormat {
+    /// `t tx ty tz qx qy qz qw`.
+    Tum,
+    /// TUM columns plus the upper triangles of the orientation and position covariances.
+    Openvins,
 }
 
 /// The dataset's ground truth: the poses for the ATE and the states for `--init gt`.
@@ -383,8 +400,23 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     print!("{}", report.summary());
     if let Some(p) = &a.out_traj {
         let traj = backend::report::estimates_trajectory(&out.estimates);
-        trajectory::write_tum(p, &traj).map_err(CliError::msg)?;
+        match a.out_traj_format {
+            OutTrajFormat::Tum => trajectory::write_tum(p, &traj),
+            OutTrajFormat::Openvins => trajectory::write_openvins(p, &traj),
+        }
+        .map_err(CliError::msg)?;
         println!("trajectory written to {}", p.display());
+    }
+    if let Some(p) = &a.out_cov {
+        let covs = backend::report::estimates_cov6(&out.estimates).ok_or_else(|| {
+            CliError::Msg(format!(
+                "--out-cov {}: the {} back end gives no pose covariance",
+                p.display(),
+                backend.name()
+            ))
+        })?;
+        trajectory::write_openvins_cov6(p, &covs).map_err(CliError::msg)?;
+        println!("covariances written to {}", p.display());
     }
     if let Some(p) = &a.report {
         std::fs::write(p, report.to_json() + "\n")

@@ -190,3 +190,78 @@ fn smoother_runs_a_simulated_stream() {
         assert_eq!(v["config"]["run"]["precision"], precision);
     }
 }
+
+/// The filter's OpenVINS outputs round-trip through `rootvio eval`: the 20-column trajectory
+/// and the TUM trajectory with the 6×6 covariance file give the report's NEES.
+#[test]
+fn filter_openvins_outputs_give_the_reports_nees() {
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("stream");
+    simulate_stream(&ds);
+    let p = |n: &str| d.path().join(n).to_str().unwrap().to_string();
+    let run = |fmt: &str, traj: &str, extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--dataset",
+            ds.to_str().unwrap(),
+            "--format",
+            "stream",
+            "--backend",
+            "filter",
+            "--out-traj",
+            traj,
+            "--out-traj-format",
+            fmt,
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let o = rootvio(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    let (ov, tum, cov, rep) = (p("est.txt"), p("est.tum"), p("cov.txt"), p("r.json"));
+    run("openvins", &ov, &["--report", &rep]);
+    run("tum", &tum, &["--out-cov", &cov]);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&rep).unwrap()).unwrap();
+    assert_eq!(v["nees"]["align"], "none");
+    let want = [
+        v["nees"]["ori"].as_f64().unwrap(),
+        v["nees"]["pos"].as_f64().unwrap(),
+    ];
+    let gt = ds.join("state_groundtruth_estimate0/data.csv");
+    for (i, est) in [vec!["--est", &ov], vec!["--est", &tum, "--est-cov", &cov]]
+        .into_iter()
+        .enumerate()
+    {
+        let json = p(&format!("e{i}.json"));
+        let mut args = vec!["eval", "--gt", gt.to_str().unwrap(), "--align", "none"];
+        args.extend(est);
+        args.extend(["--json", json.as_str()]);
+        let o = rootvio(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let e: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let got = [
+            e["nees"]["ori"].as_f64().unwrap(),
+            e["nees"]["pos"].as_f64().unwrap(),
+        ];
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                (g - w).abs() <= 1e-6 * w.abs(),
+                "eval NEES {got:?} vs report {want:?}"
+            );
+        }
+    }
+    // the smoother has no pose covariance: --out-cov is one clear error
+    let o = rootvio(&[
+        "run",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--format",
+        "stream",
+        "--out-cov",
+        &cov,
+        "--quiet",
+    ]);
+    assert_one_line_error(&o, "--out-cov");
+}

@@ -1,7 +1,9 @@
 //! Trajectory writers: one pose per line, f64 in shortest round-trip form, times exact.
 
 use crate::text::format_seconds;
-use crate::{Format, NavStateRecord, PoseCov, Result, StampedPose, Trajectory, TrajectoryError};
+use crate::{
+    Format, NavStateRecord, PoseCov, Result, StampedCov6, StampedPose, Trajectory, TrajectoryError,
+};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -173,6 +175,23 @@ pub fn write_euroc(path: &Path, traj: &Trajectory) -> Result<()> {
 /// Writes an OpenVINS trajectory: 20 columns when `traj.cov` is present, else 8.
 pub fn write_openvins(path: &Path, traj: &Trajectory) -> Result<()> {
     write_all(path, Format::OpenVins, traj)
+}
+
+/// Writes an OpenVINS 6×6 covariance file (`t` in seconds and the 21 values of the upper
+/// triangle, row by row, of the `[θ, p]` covariance), as [`crate::read_openvins_cov6`] reads.
+pub fn write_openvins_cov6(path: &Path, covs: &[StampedCov6]) -> Result<()> {
+    let f = File::create(path).map_err(|e| TrajectoryError::io(path, e))?;
+    let mut out = BufWriter::new(f);
+    for c in covs {
+        let mut line = format_seconds(c.t_ns);
+        for r in 0..6 {
+            for k in r..6 {
+                line.push_str(&format!(" {:e}", c.cov[r][k]));
+            }
+        }
+        writeln!(out, "{line}").map_err(|e| TrajectoryError::io(path, e))?;
+    }
+    out.flush().map_err(|e| TrajectoryError::io(path, e))
 }
 
 /// Writes KITTI poses (3×4 row-major) and, with `times`, a times file (seconds, 9 decimals).
