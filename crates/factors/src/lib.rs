@@ -23,6 +23,6 @@ pub use prior::{BiasPrior, PosYawPrior, PosePrior, PriorResidual};
 pub use reproj::{
     InvDistLandmark, InvDistPair, ReprojGlobal, ReprojInvDist, ReprojInvDistCalib,
     reproject_global, reproject_inv_dist, reproject_inv_dist_calib, reproject_inv_dist_pair,
-    reproject_inv_dist_pair_residual, reproject_inv_dist_residual,
+    reproject_inv_dist_pair_fej, reproject_inv_dist_pair_residual, reproject_inv_dist_residual,
 };
 pub use time_offset::time_offset_jacobian;

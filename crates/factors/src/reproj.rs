@@ -230,23 +230,11 @@ pub fn reproject_inv_dist_pair<S: Scalar>(
     d_lm.fixed_view_mut::<2, 2>(0, 0)
         .copy_from(&(j_p * (pair.r_ct_ch * db_da)));
     d_lm.set_column(2, &(j_p * pair.t_ct_ch));
-    let mut d_host = SMatrix::<S, 2, 6>::zeros();
-    let mut d_target = SMatrix::<S, 2, 6>::zeros();
-    if pose_jacobians {
-        // X → X + ρδp_h − [R_w_ih q]×δφ_h ;  Y = X − p_w_it ρ, R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)
-        let jw: Matrix2x3<S> = j_p * pair.r_ct_w;
-        let rq = pair.r_w_ch * b + pair.r_wh_tich * rho;
-        let y = rq + pair.dp * rho;
-        let jp = jw * rho;
-        d_host.fixed_view_mut::<2, 3>(0, 0).copy_from(&jp);
-        d_host
-            .fixed_view_mut::<2, 3>(0, 3)
-            .copy_from(&(-jw * SO3::hat(&rq)));
-        d_target.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-jp));
-        d_target
-            .fixed_view_mut::<2, 3>(0, 3)
-            .copy_from(&(jw * SO3::hat(&y)));
-    }
+    let (d_host, d_target) = if pose_jacobians {
+        pose_jacobians_at(&j_p, pair, &b, rho)
+    } else {
+        (SMatrix::zeros(), SMatrix::zeros())
+    };
     let ok = all_finite(&r) && all_finite(&d_lm) && all_finite(&d_host) && all_finite(&d_target);
     ok.then_some(ReprojInvDist {
         r,
@@ -255,6 +243,64 @@ pub fn reproject_inv_dist_pair<S: Scalar>(
         d_lm,
         p_t,
     })
+}
+
+/// [`reproject_inv_dist_pair`] with first-estimate pose Jacobians as Basalt forms them: the
+/// residual, `d_lm` and the camera Jacobian at the current pair `cur`, the geometric part
+/// `∂p_t/∂(host, target)` at the first-estimate pair `lin` (same landmark). The gauge
+/// directions at the first estimates stay exact null directions (the geometric part alone
+/// annihilates them), and the second projection of a full evaluation at `lin` is saved.
+pub fn reproject_inv_dist_pair_fej<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    cur: &InvDistPair<S>,
+    lin: &InvDistPair<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+) -> Option<ReprojInvDist<S>> {
+    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let rho = lm.inv_dist;
+    let p_t = cur.r_ct_ch * b + cur.t_ct_ch * rho;
+    let (uv, j_p, _) = cam_t.project_with_jacobians_fixed(&p_t)?;
+    let r = uv - z;
+    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
+    d_lm.fixed_view_mut::<2, 2>(0, 0)
+        .copy_from(&(j_p * (cur.r_ct_ch * db_da)));
+    d_lm.set_column(2, &(j_p * cur.t_ct_ch));
+    let (d_host, d_target) = pose_jacobians_at(&j_p, lin, &b, rho);
+    let ok = all_finite(&r) && all_finite(&d_lm) && all_finite(&d_host) && all_finite(&d_target);
+    ok.then_some(ReprojInvDist {
+        r,
+        d_host,
+        d_target,
+        d_lm,
+        p_t,
+    })
+}
+
+/// `∂r/∂[δp, δφ]` of host and target for camera Jacobian `j_p`, the pair's geometry and the
+/// landmark `(b, ρ)`: `X → X + ρδp_h − [R_w_ih q]×δφ_h`, `Y = X − p_w_it ρ`,
+/// `R_w_itᵀ → R_w_itᵀ·exp(−δφ_t)`. The position blocks are exact negatives of each other.
+fn pose_jacobians_at<S: Scalar>(
+    j_p: &Matrix2x3<S>,
+    pair: &InvDistPair<S>,
+    b: &Vector3<S>,
+    rho: S,
+) -> (SMatrix<S, 2, 6>, SMatrix<S, 2, 6>) {
+    let jw: Matrix2x3<S> = j_p * pair.r_ct_w;
+    let rq = pair.r_w_ch * b + pair.r_wh_tich * rho;
+    let y = rq + pair.dp * rho;
+    let jp = jw * rho;
+    let mut d_host = SMatrix::<S, 2, 6>::zeros();
+    let mut d_target = SMatrix::<S, 2, 6>::zeros();
+    d_host.fixed_view_mut::<2, 3>(0, 0).copy_from(&jp);
+    d_host
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(-jw * SO3::hat(&rq)));
+    d_target.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-jp));
+    d_target
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(jw * SO3::hat(&y)));
+    (d_host, d_target)
 }
 
 /// The residual `π(p_t) − z` and `p_t` over a precomputed [`InvDistPair`], without any
@@ -492,6 +538,10 @@ mod tests {
             let (a, b) = (calib.base.d_lm.column(k), base.d_lm.column(k));
             assert!(rel(&a.into_owned(), &b.into_owned()) < tol_eq, "d_lm {k}");
         }
+        // with the first estimates equal to the current poses the FEJ form is the plain one
+        let pair = InvDistPair::new(&t_w_h, &t_w_t, &t_i_c0, &t_i_c1);
+        let fej = reproject_inv_dist_pair_fej(&lm, &pair, &pair, &c, &z).unwrap();
+        assert_eq!(fej, base);
         // the residual-only path gives the same residual and point
         let (r_only, p_only) =
             reproject_inv_dist_residual(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z).unwrap();
@@ -554,6 +604,53 @@ mod tests {
     #[test]
     fn inv_dist_jacobians_f32() {
         check::<f32>(3e-2, 1e-2);
+    }
+
+    /// The FEJ Jacobians annihilate the global gauge directions at the first estimates
+    /// (translation exactly, rotation to rounding) whatever the current poses.
+    #[test]
+    fn fej_jacobians_keep_the_gauge_null_space() {
+        let c = cam::<f64>();
+        let t_i_c0 = pose::<f64>([0.02, -0.01, 0.005], [0.01, 1.57, -0.02]);
+        let t_i_c1 = pose::<f64>([0.03, 0.1, -0.002], [0.012, 1.56, -0.018]);
+        let (h_lin, t_lin) = (
+            pose::<f64>([1.0, 2.0, 0.5], [0.1, 0.2, -0.3]),
+            pose::<f64>([1.2, 2.1, 0.45], [0.12, 0.18, -0.25]),
+        );
+        let (h_cur, t_cur) = (
+            pose::<f64>([1.02, 1.97, 0.52], [0.11, 0.19, -0.31]),
+            pose::<f64>([1.21, 2.13, 0.44], [0.125, 0.17, -0.26]),
+        );
+        let p_h = (h_cur * t_i_c0).inverse().act(&Vector3::new(6.0, 2.5, 1.0));
+        let lm = InvDistLandmark::from_point(&p_h);
+        let z = Vector2::new(300.0, 200.0);
+        let cur = InvDistPair::new(&h_cur, &t_cur, &t_i_c0, &t_i_c1);
+        let lin = InvDistPair::new(&h_lin, &t_lin, &t_i_c0, &t_i_c1);
+        let f = reproject_inv_dist_pair_fej(&lm, &cur, &lin, &c, &z).unwrap();
+        for k in 0..3 {
+            // translation: exact
+            let s = f.d_host.column(k) + f.d_target.column(k);
+            assert_eq!(s, Vector2::zeros(), "translation {k}");
+            // rotation about world axis k: δφ = a, δp = a × p (first estimates)
+            let mut a = Vector3::zeros();
+            a[k] = 1.0;
+            let dir = |p: &Vector3<f64>| {
+                let dp = a.cross(p);
+                SVector::<f64, 6>::new(dp.x, dp.y, dp.z, a.x, a.y, a.z)
+            };
+            let s = f.d_host * dir(&h_lin.t) + f.d_target * dir(&t_lin.t);
+            assert!(s.norm() < 1e-9 * f.d_host.norm(), "rotation {k}: {s}");
+        }
+        // the gauge is not a null direction of the current-point Jacobians (the test can fail)
+        let plain = reproject_inv_dist_pair(&lm, &cur, &c, &z, true).unwrap();
+        let mut a = Vector3::zeros();
+        a[2] = 1.0;
+        let dir = |p: &Vector3<f64>| {
+            let dp = a.cross(p);
+            SVector::<f64, 6>::new(dp.x, dp.y, dp.z, a.x, a.y, a.z)
+        };
+        let s = plain.d_host * dir(&h_lin.t) + plain.d_target * dir(&t_lin.t);
+        assert!(s.norm() > 1e-6 * plain.d_host.norm());
     }
 
     #[test]

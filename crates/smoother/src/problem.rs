@@ -4,7 +4,10 @@
 
 use crate::window::{Frame, Frames, GaugePrior, Landmark, Obs, Order, POSE_DIM};
 use camera::Camera;
-use factors::{InvDistPair, Loss, reproject_inv_dist_pair, reproject_inv_dist_pair_residual};
+use factors::{
+    InvDistPair, Loss, reproject_inv_dist_pair, reproject_inv_dist_pair_fej,
+    reproject_inv_dist_pair_residual,
+};
 use faer::Mat;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use geometry::SE3;
@@ -199,21 +202,17 @@ fn obs_jacobians<S: SqrtScalar>(
 ) -> Option<ObsJacobians<S>> {
     let same = o.t_ns == lmk.host.0;
     let (cur_pair, lin_pair) = pairs.get(hs, ts, lmk.host.1, o.cam);
-    // with a first estimate the pose Jacobians come from the second evaluation only
     let fej = !same && lin_pair.is_some();
     let cam = &rig.cams[o.cam];
-    let cur = reproject_inv_dist_pair(&lmk.lm, cur_pair, cam, &o.uv, !same && !fej)?;
+    let cur = match lin_pair {
+        // pose Jacobians with the geometry at the first estimates (Basalt's FEJ)
+        Some(lp) if fej => reproject_inv_dist_pair_fej(&lmk.lm, cur_pair, lp, cam, &o.uv)?,
+        _ => reproject_inv_dist_pair(&lmk.lm, cur_pair, cam, &o.uv, !same)?,
+    };
     if cur.p_t.z <= S::zero() {
         return None;
     }
-    let (dh, dt) = match lin_pair {
-        Some(lp) if fej => {
-            let l = reproject_inv_dist_pair(&lmk.lm, lp, cam, &o.uv, true)?;
-            (l.d_host, l.d_target)
-        }
-        _ => (cur.d_host, cur.d_target),
-    };
-    Some((cur.r, dh, dt, cur.d_lm, same))
+    Some((cur.r, cur.d_host, cur.d_target, cur.d_lm, same))
 }
 
 /// The host–target pair parts of every reprojection in the window ([`InvDistPair`]), at the
