@@ -245,11 +245,14 @@ pub fn reproject_inv_dist_pair<S: Scalar>(
     })
 }
 
-/// [`reproject_inv_dist_pair`] with first-estimate pose Jacobians as Basalt forms them: the
-/// residual, `d_lm` and the camera Jacobian at the current pair `cur`, the geometric part
-/// `∂p_t/∂(host, target)` at the first-estimate pair `lin` (same landmark). The gauge
-/// directions at the first estimates stay exact null directions (the geometric part alone
-/// annihilates them), and the second projection of a full evaluation at `lin` is saved.
+/// [`reproject_inv_dist_pair`] with first-estimate pose Jacobians as Basalt forms them
+/// (`basalt.md` §2): `∂r/∂ξ_rel` at the current pair `cur` (residual, projection, `p_t`, `ρ`,
+/// `d_lm` all current), `∂ξ_rel/∂(host, target)` at the first-estimate pair `lin` (only
+/// `R_ct_w` and the host and target IMU origins in the target camera come from it).
+/// Evaluating the whole Jacobian at `lin` instead puts the baseline at its first estimate, off
+/// by the centimetres the frames moved since they were frozen (mono VIO ATE 0.10 m instead of
+/// 0.08 m). Global translations and rotations of the `lin` poses stay null directions (the
+/// position blocks are exact negatives), and one projection per observation is saved.
 pub fn reproject_inv_dist_pair_fej<S: Scalar>(
     lm: &InvDistLandmark<S>,
     cur: &InvDistPair<S>,
@@ -266,7 +269,24 @@ pub fn reproject_inv_dist_pair_fej<S: Scalar>(
     d_lm.fixed_view_mut::<2, 2>(0, 0)
         .copy_from(&(j_p * (cur.r_ct_ch * db_da)));
     d_lm.set_column(2, &(j_p * cur.t_ct_ch));
-    let (d_host, d_target) = pose_jacobians_at(&j_p, lin, &b, rho);
+    // ∂p_t/∂ξ at the current point, ∂ξ/∂(host, target) at the first estimates: with the
+    // target and host IMU origins in the target camera at the first estimates,
+    // e_t = −R_ct_i·t_i_ct and h_t = e_t + R_ct_w·(p_w_ih − p_w_it), and
+    // R[a]×Rᵀ = [Ra]×, the blocks equal the exact ones when cur = lin
+    let e_t = lin.t_ct_ch - lin.r_ct_w * (lin.r_wh_tich + lin.dp);
+    let h_t = e_t + lin.r_ct_w * lin.dp;
+    let jw: Matrix2x3<S> = j_p * lin.r_ct_w;
+    let jp = jw * rho;
+    let mut d_host = SMatrix::<S, 2, 6>::zeros();
+    let mut d_target = SMatrix::<S, 2, 6>::zeros();
+    d_host.fixed_view_mut::<2, 3>(0, 0).copy_from(&jp);
+    d_host
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(j_p * SO3::hat(&(h_t * rho - p_t)) * lin.r_ct_w));
+    d_target.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-jp));
+    d_target
+        .fixed_view_mut::<2, 3>(0, 3)
+        .copy_from(&(j_p * SO3::hat(&(p_t - e_t * rho)) * lin.r_ct_w));
     let ok = all_finite(&r) && all_finite(&d_lm) && all_finite(&d_host) && all_finite(&d_target);
     ok.then_some(ReprojInvDist {
         r,
@@ -541,7 +561,19 @@ mod tests {
         // with the first estimates equal to the current poses the FEJ form is the plain one
         let pair = InvDistPair::new(&t_w_h, &t_w_t, &t_i_c0, &t_i_c1);
         let fej = reproject_inv_dist_pair_fej(&lm, &pair, &pair, &c, &z).unwrap();
-        assert_eq!(fej, base);
+        assert_eq!((fej.r, fej.d_lm, fej.p_t), (base.r, base.d_lm, base.p_t));
+        for k in 0..6 {
+            let (a, b) = (fej.d_host.column(k), base.d_host.column(k));
+            assert!(
+                rel(&a.into_owned(), &b.into_owned()) < tol_eq,
+                "FEJ d_host {k}"
+            );
+            let (a, b) = (fej.d_target.column(k), base.d_target.column(k));
+            assert!(
+                rel(&a.into_owned(), &b.into_owned()) < tol_eq,
+                "FEJ d_target {k}"
+            );
+        }
         // the residual-only path gives the same residual and point
         let (r_only, p_only) =
             reproject_inv_dist_residual(&lm, &t_w_h, &t_w_t, &t_i_c0, &t_i_c1, &c, &z).unwrap();
