@@ -20,8 +20,13 @@ use sqrt::filter::{
 /// Square-root or covariance form.
 #[derive(Clone, Debug)]
 pub(crate) enum Cov<S: SqrtScalar> {
-    /// `P = UᵀU`, `llt` selects the LLT update instead of the P-QR one.
-    Srf { u: Mat<S>, llt: bool },
+    /// `P = UᵀU`, `llt` selects the LLT update instead of the P-QR one; `work` is reused by the
+    /// χ² gate ([`small_mahalanobis`]) so that it does not allocate per call.
+    Srf {
+        u: Mat<S>,
+        llt: bool,
+        work: Vec<[f64; SMALL_ROWS]>,
+    },
     /// Dense symmetric `P`.
     Ekf { p: Mat<S> },
 }
@@ -50,6 +55,7 @@ impl<S: SqrtScalar> Cov<S> {
             k => Cov::Srf {
                 u: Mat::from_fn(n, n, |i, j| if i == j { S::c(sig[i]) } else { S::c(0.0) }),
                 llt: k == crate::UpdateKind::Llt,
+                work: Vec::new(),
             },
         }
     }
@@ -140,7 +146,7 @@ impl<S: SqrtScalar> Cov<S> {
         r: ColRef<'_, S>,
     ) -> Result<(Col<S>, f64), FilterError> {
         match self {
-            Cov::Srf { u, llt } => {
+            Cov::Srf { u, llt, .. } => {
                 let (dx, info) = if *llt {
                     srf_update_llt(u, h, r)?
                 } else {
@@ -153,56 +159,13 @@ impl<S: SqrtScalar> Cov<S> {
     }
 
     /// Mahalanobis distance `rᵀ(HPHᵀ + I)⁻¹r` of whitened `(H, r)` (seed 000 eq. 28).
-    pub fn mahalanobis(&self, h: MatRef<'_, S>, r: ColRef<'_, S>) -> Result<f64, FilterError> {
+    pub fn mahalanobis(&mut self, h: MatRef<'_, S>, r: ColRef<'_, S>) -> Result<f64, FilterError> {
         match self {
-            Cov::Srf { u, .. } => {
-                if h.nrows() > 4 {
+            Cov::Srf { u, work, .. } => {
+                if h.nrows() > SMALL_ROWS {
                     return Ok(mahalanobis(h, u.as_ref(), r)?.f64());
                 }
-                // A = H Uᵀ from the nonzero columns j of H only: A[:, c] += H[:, j]·U[c, j],
-                // c ≤ j (U upper) — SLAM and MSCKF rows touch few columns (seed 000 eq. 28)
-                let m = h.nrows();
-                let n = h.ncols();
-                let z = S::c(0.0);
-                let mut a = vec![0.0f64; m * n];
-                for j in 0..n {
-                    let col = h.col(j);
-                    if col.iter().all(|&v| v == z) {
-                        continue;
-                    }
-                    for c in 0..=j {
-                        let ucj = u[(c, j)];
-                        if ucj == z {
-                            continue;
-                        }
-                        let ucj = ucj.f64();
-                        for i in 0..m {
-                            a[c * m + i] += col[i].f64() * ucj;
-                        }
-                    }
-                }
-                let mut sm = nalgebra::DMatrix::<f64>::identity(m, m);
-                for c in 0..n {
-                    let ac = &a[c * m..(c + 1) * m];
-                    if ac.iter().all(|&v| v == 0.0) {
-                        continue;
-                    }
-                    for i in 0..m {
-                        for k in 0..=i {
-                            sm[(i, k)] += ac[i] * ac[k];
-                        }
-                    }
-                }
-                for i in 0..m {
-                    for k in 0..i {
-                        sm[(k, i)] = sm[(i, k)];
-                    }
-                }
-                let rr = nalgebra::DVector::<f64>::from_fn(m, |i, _| r[i].f64());
-                let c = nalgebra::Cholesky::new(sm).ok_or(FilterError::NotPositiveDefinite {
-                    what: "innovation covariance",
-                })?;
-                Ok(rr.dot(&c.solve(&rr)))
+                small_mahalanobis(u.as_ref(), h, r, work)
             }
             Cov::Ekf { p } => {
                 // only the touched leading k columns of H enter (HPHᵀ over P[..k, ..k])
@@ -289,4 +252,69 @@ impl<S: SqrtScalar> Cov<S> {
     pub fn covariance(&self) -> Vec<Vec<f64>> {
         self.marginal(0, self.dim())
     }
+}
+
+/// Largest row count of [`small_mahalanobis`] (SLAM re-observations, short MSCKF tracks).
+const SMALL_ROWS: usize = 4;
+
+/// Mahalanobis distance `rᵀ(AAᵀ + I)⁻¹r`, `A = HUᵀ`, of at most [`SMALL_ROWS`] whitened rows, in
+/// f64 and without allocating once `a` (a reused buffer for the rows of `Aᵀ`, padded to
+/// [`SMALL_ROWS`]) has grown. SLAM and MSCKF rows touch few columns `j` of `H`, so only those
+/// enter: `A[:, c] += H[:, j]·U[c, j]` for `c ≤ j` (`U` upper, its column `j` contiguous);
+/// `AAᵀ + I` is factored as a 4 × 4 Cholesky padded with the identity (seed 000 eq. 28).
+fn small_mahalanobis<S: SqrtScalar>(
+    u: MatRef<'_, S>,
+    h: MatRef<'_, S>,
+    r: ColRef<'_, S>,
+    a: &mut Vec<[f64; SMALL_ROWS]>,
+) -> Result<f64, FilterError> {
+    let (m, n) = h.shape();
+    assert!(m <= SMALL_ROWS && r.nrows() == m && u.nrows() == n);
+    let z = S::c(0.0);
+    a.clear();
+    for j in 0..n {
+        let col = h.col(j);
+        if col.iter().all(|&v| v == z) {
+            continue;
+        }
+        let mut hj = [0.0f64; SMALL_ROWS];
+        for (i, v) in hj.iter_mut().enumerate().take(m) {
+            *v = col[i].f64();
+        }
+        if a.len() <= j {
+            a.resize(j + 1, [0.0; SMALL_ROWS]);
+        }
+        let uj = u
+            .col(j)
+            .try_as_col_major()
+            .expect("U is column-major")
+            .as_slice();
+        for (ac, &ucj) in a.iter_mut().zip(uj) {
+            let ucj = ucj.f64();
+            for (x, &hv) in ac.iter_mut().zip(&hj) {
+                *x += hv * ucj;
+            }
+        }
+    }
+    // S = I + AAᵀ; the padding rows stay those of the identity
+    let mut s = [[0.0f64; SMALL_ROWS]; SMALL_ROWS];
+    for (i, si) in s.iter_mut().enumerate() {
+        si[i] = 1.0;
+    }
+    for ac in a.iter() {
+        for (si, &ai) in s.iter_mut().zip(ac) {
+            for (sil, &al) in si.iter_mut().zip(ac) {
+                *sil += ai * al;
+            }
+        }
+    }
+    let sm = nalgebra::Matrix4::<f64>::from_fn(|i, l| s[i][l]);
+    let mut rr = nalgebra::Vector4::<f64>::zeros();
+    for i in 0..m {
+        rr[i] = r[i].f64();
+    }
+    let c = nalgebra::Cholesky::new(sm).ok_or(FilterError::NotPositiveDefinite {
+        what: "innovation covariance",
+    })?;
+    Ok(rr.dot(&c.solve(&rr)))
 }

@@ -118,6 +118,11 @@ pub struct Filter<S: SqrtScalar> {
     frames: u64,
 }
 
+/// Column `c` of an owned (column-major) matrix as a slice.
+fn col_slice<S: SqrtScalar>(a: &mut Mat<S>, c: usize) -> &mut [S] {
+    a.col_mut(c).try_as_col_major_mut().unwrap().as_slice_mut()
+}
+
 fn to_mat<S: Scalar>(m: &nalgebra::SMatrix<S, 15, 15>) -> Mat<S> {
     Mat::from_fn(15, 15, |i, j| m[(i, j)])
 }
@@ -476,12 +481,32 @@ impl<S: SqrtScalar> Filter<S> {
     }
 
     /// Left-nullspace projection of `H_f` (m × 3) applied to `[H_x | r]` by three Householder
-    /// reflections (seed 000 eq. 22); returns the last m − 3 rows.
+    /// reflections (seed 000 eq. 22); returns the last m − 3 rows. Only the nonzero columns of
+    /// `H_x` (the observing clones and the calibration) are reflected: zero columns stay zero.
     fn nullspace_project(hx: Mat<S>, hf: Mat<S>, r: Col<S>) -> Rows<S> {
         let (m, n) = hx.shape();
         let mut hf = hf;
         let mut hx = hx;
         let mut r = r;
+        let z = S::zero();
+        let cols: Vec<usize> = (0..n)
+            .filter(|&c| hx.col(c).iter().any(|&v| v != z))
+            .collect();
+        let mut v: Vec<S> = Vec::with_capacity(m);
+        // `s ← β vᵀ x[j..]`, `x[j..] −= s v` on a contiguous column `x` (skipped when `s = 0`)
+        let reflect = |x: &mut [S], v: &[S], j: usize, beta: S, skip_zero: bool| {
+            let x = &mut x[j..];
+            let mut s = S::zero();
+            for (&vt, &xt) in v.iter().zip(x.iter()) {
+                s += vt * xt;
+            }
+            let s = s * beta;
+            if !(skip_zero && s == S::zero()) {
+                for (xt, &vt) in x.iter_mut().zip(v) {
+                    *xt -= s * vt;
+                }
+            }
+        };
         for j in 0..3 {
             // reflector zeroing hf[j+1.., j]
             let mut norm = S::zero();
@@ -493,41 +518,34 @@ impl<S: SqrtScalar> Filter<S> {
                 continue;
             }
             let alpha = if hf[(j, j)] > S::zero() { -norm } else { norm };
-            let mut v: Vec<S> = (j..m).map(|i| hf[(i, j)]).collect();
+            v.clear();
+            v.extend((j..m).map(|i| hf[(i, j)]));
             v[0] -= alpha;
             let vv: S = v.iter().fold(S::zero(), |a, &x| a + x * x);
             if vv == S::zero() {
                 continue;
             }
             let beta = S::c(2.0) / vv;
-            let apply = |get: &dyn Fn(usize) -> S| -> S {
-                let mut s = S::zero();
-                for (t, &vt) in v.iter().enumerate() {
-                    s += vt * get(j + t);
-                }
-                s * beta
-            };
             for c in j..3 {
-                let s = apply(&|i| hf[(i, c)]);
-                for (t, &vt) in v.iter().enumerate() {
-                    hf[(j + t, c)] -= s * vt;
-                }
+                reflect(col_slice(&mut hf, c), &v, j, beta, false);
             }
-            for c in 0..n {
-                let s = apply(&|i| hx[(i, c)]);
-                if s != S::zero() {
-                    for (t, &vt) in v.iter().enumerate() {
-                        hx[(j + t, c)] -= s * vt;
-                    }
-                }
+            for &c in &cols {
+                reflect(col_slice(&mut hx, c), &v, j, beta, true);
             }
-            let s = apply(&|i| r[i]);
-            for (t, &vt) in v.iter().enumerate() {
-                r[j + t] -= s * vt;
-            }
+            reflect(
+                r.as_mut().try_as_col_major_mut().unwrap().as_slice_mut(),
+                &v,
+                j,
+                beta,
+                false,
+            );
+        }
+        let mut h = Mat::<S>::zeros(m - 3, n);
+        for &c in &cols {
+            h.col_mut(c).copy_from(hx.col(c).subrows(3, m - 3));
         }
         Rows {
-            h: Mat::from_fn(m - 3, n, |i, c| hx[(i + 3, c)]),
+            h,
             r: Col::from_fn(m - 3, |i| r[i + 3]),
         }
     }
@@ -825,13 +843,12 @@ impl<S: SqrtScalar> Filter<S> {
             let mut r = Col::<S>::zeros(m);
             let mut row = 0;
             for b in &blocks {
-                for i in 0..b.r.nrows() {
-                    for c in 0..b.h.ncols() {
-                        h[(row + i, c)] = b.h[(i, c)];
-                    }
-                    r[row + i] = b.r[i];
-                }
-                row += b.r.nrows();
+                let mb = b.r.nrows();
+                h.as_mut()
+                    .submatrix_mut(row, 0, mb, b.h.ncols())
+                    .copy_from(&b.h);
+                r.as_mut().subrows_mut(row, mb).copy_from(&b.r);
+                row += mb;
             }
             match self.cov.update(h.as_ref(), r.as_ref()) {
                 Ok((dx, cond)) => {

@@ -82,9 +82,10 @@ pub fn propagate_stack<S: SqrtScalar>(
     // other columns shifted down by ni rows (and right by nc after the clone slot)
     for j in ni..n {
         let jn = if j < at { j } else { j + nc };
-        for i in 0..=j {
-            a[(ni + i, jn)] = u[(i, j)];
-        }
+        a.as_mut()
+            .col_mut(jn)
+            .subrows_mut(ni, j + 1)
+            .copy_from(u.col(j).subrows(0, j + 1));
     }
     if let Some(c) = clone {
         for (k, s) in c.src.clone().enumerate() {
@@ -134,9 +135,9 @@ pub fn marginalize_in_place<S: SqrtScalar>(
             continue;
         }
         if dst != j {
-            for i in 0..r {
-                a[(i, dst)] = a[(i, j)];
-            }
+            // dst < j: copy column j into column dst
+            let (left, right) = a.as_mut().split_at_col_mut(j);
+            left.col_mut(dst).copy_from(right.col(0));
         }
         dst += 1;
     }
