@@ -33,6 +33,8 @@ struct Outcome {
     ate_m: f64,
     frames: usize,
     diag: backend::Diagnostics,
+    /// The estimated poses as bits (time, translation, rotation matrix), for bit-equality.
+    bits: Vec<(i64, Vec<u64>)>,
 }
 
 /// Runs the smoother on the stream; `corrupt` may change each feature frame.
@@ -78,11 +80,38 @@ fn run<S: sqrt::SqrtScalar>(
         },
     )
     .unwrap();
+    let bits = out
+        .estimates
+        .iter()
+        .map(|e| {
+            let p = e.state.t_w_i.cast::<f64>();
+            let r = p.r.matrix();
+            let v = p.t.iter().chain(r.iter()).map(|x| x.to_bits());
+            (e.t_ns, v.collect())
+        })
+        .collect();
     Outcome {
         ate_m: ev.report.ate.unwrap().rmse_m,
         frames: out.estimates.len(),
         diag: sm.diagnostics().clone(),
+        bits,
     }
+}
+
+/// One and two worker threads give bit-identical trajectories (fixed chunking and ordered
+/// reductions in the RCS, costs summed in landmark order), and so do repeated runs.
+#[test]
+fn one_and_two_threads_are_bit_identical() {
+    let with = |threads| SmootherConfig {
+        threads,
+        ..SmootherConfig::default()
+    };
+    let a = run::<f32>(with(1), false, None);
+    let b = run::<f32>(with(2), false, None);
+    let c = run::<f32>(with(2), false, None);
+    assert!(a.frames > 500 && a.bits.len() == a.frames);
+    assert!(a.bits == b.bits, "1 vs 2 threads differ");
+    assert!(b.bits == c.bits, "two runs with 2 threads differ");
 }
 
 fn max_gauge(d: &backend::Diagnostics, vo: bool) -> (f64, f64) {
