@@ -221,15 +221,8 @@ pub fn reproject_inv_dist_pair<S: Scalar>(
     z: &Vector2<S>,
     pose_jacobians: bool,
 ) -> Option<ReprojInvDist<S>> {
-    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let (b, p_t, r, j_p, d_lm) = current_part(lm, pair, cam_t, z)?;
     let rho = lm.inv_dist;
-    let p_t = pair.r_ct_ch * b + pair.t_ct_ch * rho;
-    let (uv, j_p, _) = cam_t.project_with_jacobians_fixed(&p_t)?;
-    let r = uv - z;
-    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
-    d_lm.fixed_view_mut::<2, 2>(0, 0)
-        .copy_from(&(j_p * (pair.r_ct_ch * db_da)));
-    d_lm.set_column(2, &(j_p * pair.t_ct_ch));
     let (d_host, d_target) = if pose_jacobians {
         pose_jacobians_at(&j_p, pair, &b, rho)
     } else {
@@ -260,15 +253,8 @@ pub fn reproject_inv_dist_pair_fej<S: Scalar>(
     cam_t: &Camera<S>,
     z: &Vector2<S>,
 ) -> Option<ReprojInvDist<S>> {
-    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let (_, p_t, r, j_p, d_lm) = current_part(lm, cur, cam_t, z)?;
     let rho = lm.inv_dist;
-    let p_t = cur.r_ct_ch * b + cur.t_ct_ch * rho;
-    let (uv, j_p, _) = cam_t.project_with_jacobians_fixed(&p_t)?;
-    let r = uv - z;
-    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
-    d_lm.fixed_view_mut::<2, 2>(0, 0)
-        .copy_from(&(j_p * (cur.r_ct_ch * db_da)));
-    d_lm.set_column(2, &(j_p * cur.t_ct_ch));
     // ∂p_t/∂ξ at the current point, ∂ξ/∂(host, target) at the first estimates: with the
     // target and host IMU origins in the target camera at the first estimates,
     // e_t = −R_ct_i·t_i_ct and h_t = e_t + R_ct_w·(p_w_ih − p_w_it), and
@@ -295,6 +281,31 @@ pub fn reproject_inv_dist_pair_fej<S: Scalar>(
         d_lm,
         p_t,
     })
+}
+
+/// The landmark's bearing `b`, the point `p_t`, the residual, the camera Jacobian `∂uv/∂p_t`
+/// and `d_lm` at `pair`: the part every pair reprojection shares.
+#[allow(clippy::type_complexity)]
+fn current_part<S: Scalar>(
+    lm: &InvDistLandmark<S>,
+    pair: &InvDistPair<S>,
+    cam_t: &Camera<S>,
+    z: &Vector2<S>,
+) -> Option<(
+    Vector3<S>,
+    Vector3<S>,
+    Vector2<S>,
+    Matrix2x3<S>,
+    SMatrix<S, 2, 3>,
+)> {
+    let (b, db_da) = camera::stereographic_unproject_with_jacobian(&lm.dir);
+    let p_t = pair.r_ct_ch * b + pair.t_ct_ch * lm.inv_dist;
+    let (uv, j_p, _) = cam_t.project_with_jacobians_fixed(&p_t)?;
+    let mut d_lm = SMatrix::<S, 2, 3>::zeros();
+    d_lm.fixed_view_mut::<2, 2>(0, 0)
+        .copy_from(&(j_p * (pair.r_ct_ch * db_da)));
+    d_lm.set_column(2, &(j_p * pair.t_ct_ch));
+    Some((b, p_t, uv - z, j_p, d_lm))
 }
 
 /// `∂r/∂[δp, δφ]` of host and target for camera Jacobian `j_p`, the pair's geometry and the

@@ -503,23 +503,6 @@ impl<S: SqrtScalar> LandmarkBlock<S> {
     /// (seed 001 §3.1.4), and the block's model cost decrease
     /// `E(0) − E_model(δx, δl) = −(Jδ)ᵀ(r + ½Jδ)` of the **undamped** linear model.
     pub fn back_substitute(&self, dx: &[S]) -> Result<(Vector3<S>, S), SmootherError> {
-        if self.state == BlockState::Linearized {
-            return Err(SmootherError::WrongState {
-                op: "back_substitute",
-                needed: "Factored or Damped",
-                actual: self.state.name(),
-            });
-        }
-        for &o in &self.poses {
-            if o + POSE_DIM > dx.len() {
-                return Err(SmootherError::ColumnsOutOfRange {
-                    what: "back_substitute",
-                    offset: o,
-                    end: o + POSE_DIM,
-                    n: dx.len(),
-                });
-            }
-        }
         let dl = self.landmark_increment(dx)?;
         let (jl, rc) = (self.jl, self.r_col());
         let jp_dx = |row: &[S]| self.jp_dx(row, dx);

@@ -371,20 +371,9 @@ impl<S: SqrtScalar> LandmarkLinearization<S> for SchurBlock<S> {
         0.5 * e
     }
     fn back_substitute(&self, dx: &[S]) -> Result<(Vector3<S>, S), SmootherError> {
-        self.require_factored("back_substitute")?;
+        let dl = self.landmark_increment(dx)?;
         let blk = &self.block;
         let offs = blk.pose_offsets();
-        for &o in offs {
-            if o + POSE_DIM > dx.len() {
-                return Err(SmootherError::ColumnsOutOfRange {
-                    what: "back_substitute",
-                    offset: o,
-                    end: o + POSE_DIM,
-                    n: dx.len(),
-                });
-            }
-        }
-        let p = blk.n_pose_cols();
         let gather = |row: &[S]| {
             let mut s = zero::<S>();
             for (k, &o) in offs.iter().enumerate() {
@@ -394,17 +383,6 @@ impl<S: SqrtScalar> LandmarkLinearization<S> for SchurBlock<S> {
             }
             s
         };
-        let mut rhs = self.b_l;
-        for a in 0..LM_DIM {
-            rhs[a] += gather(&self.h_lp[a * p..(a + 1) * p]);
-        }
-        let dl = -(self.h_ll_inv * rhs);
-        if let Some(i) = (0..LM_DIM).find(|&i| !dl[i].finite()) {
-            return Err(SmootherError::SingularLandmark {
-                index: i,
-                value: self.h_ll_inv[(i, i)].f64(),
-            });
-        }
         let (jl, rc) = (blk.jl_col(), blk.r_col());
         let mut dec = zero::<S>();
         for i in 0..2 * blk.n_obs() {
