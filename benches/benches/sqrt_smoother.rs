@@ -6,7 +6,8 @@
 //! - landmark QR, m = 2·n_obs rows, w = 6k + 4 used columns: Σ_{j<3} 4(m−j)·w
 //! - landmark Schur factor (SC), p = 6k: m·p(p+1) + 2mp (JpᵀJp, Jpᵀr) + 8mp (H_lp, b_l) + 3p²
 //!   (the local Schur update); counted as useful work of the same job as the QR row
-//! - RCS accumulation, per block m = 2·n_obs nullspace rows, p = 6k: m·p(p+1) + 2mp
+//! - RCS accumulation, per block m = 2·n_obs − 3 useful nullspace rows, p = 6k: m·p(p+1) + 2mp
+//!   (the block's 2·n_obs rows include the 3 landmark damping rows, zero while undamped)
 //! - LDLT / Cholesky solve of n columns: n³/3 + 2n²
 //! - flat QR of m × (n+1): Σ_{j<n} 4(m−j)(n+1−j) (Householder: 2mn² − 2n³/3 for square-ish)
 //! - SC marginalization: H = JᵀJ (m·n(n+1) + 2mn) + Schur (2·n_μ·n_κ² + 2n_μ²n_κ) + LDLT n_κ³/3
@@ -125,6 +126,12 @@ fn landmark_sc<S: SqrtScalar>(n_obs: usize, k: usize) -> f64 {
     )
 }
 
+/// Nullspace rows of a landmark block that carry information: 2·n_obs − 3 (the block's
+/// 2·n_obs rows include the 3 landmark damping rows, which hold nothing while undamped).
+fn useful_rows(n_obs: usize) -> f64 {
+    (2 * n_obs - 3) as f64
+}
+
 fn sc_flops(n_obs: usize, k: usize) -> f64 {
     let (m, p) = ((2 * n_obs) as f64, (6 * k) as f64);
     m * p * (p + 1.0) + 2.0 * m * p + 8.0 * m * p + 3.0 * p * p
@@ -144,7 +151,7 @@ fn window<S: SqrtScalar, L: LandmarkLinearization<S>>(np: usize, nl: usize) -> (
                 .clone_from(&block::<S>(&mut r, n_obs, k, base));
             let mut buf = MemBuffer::new(L::factor_scratch(n_obs));
             b.factor(MemStack::new(&mut buf)).unwrap();
-            let (m, p) = ((2 * n_obs) as f64, (6 * k) as f64);
+            let (m, p) = (useful_rows(n_obs), (6 * k) as f64);
             flops += m * p * (p + 1.0) + 2.0 * m * p;
             b
         })
@@ -399,7 +406,7 @@ fn main() {
         });
     }
     for &(n_obs, k) in &[(10, 5), (20, 8), (30, 8)] {
-        let (m, p) = ((2 * n_obs) as f64, (6 * k) as f64);
+        let (m, p) = (useful_rows(n_obs), (6 * k) as f64);
         rows.push(Row {
             kernel: "local Gram kernel only (1 block)".into(),
             size: format!("{n_obs} obs × {} pose cols", 6 * k),

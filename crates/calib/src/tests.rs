@@ -30,26 +30,8 @@ fn euroc_rig(d: &Path) -> Rig {
     .unwrap()
 }
 
-const EUROC_CAM0: [f64; 8] = [
-    458.654,
-    457.296,
-    367.215,
-    248.375,
-    -0.28340811,
-    0.07395907,
-    0.00019359,
-    1.76187114e-05,
-];
-const EUROC_CAM1: [f64; 8] = [
-    457.587,
-    456.134,
-    379.999,
-    255.238,
-    -0.28368365,
-    0.07451284,
-    -0.00010473,
-    -3.55590700e-05,
-];
+const EUROC_CAM0: &[f64] = shared_data::cameras::EUROC_CAM0_RADTAN.params;
+const EUROC_CAM1: &[f64] = shared_data::cameras::EUROC_CAM1_RADTAN.params;
 
 #[test]
 fn euroc_sensor_yaml_loads_with_the_right_values() {
@@ -349,7 +331,7 @@ fn every_model_round_trips() {
         }),
         time_offset_ns: -1_234_567,
     };
-    let mut r = rig(CameraModelKind::PinholeRadtan, &EUROC_CAM0);
+    let mut r = rig(CameraModelKind::PinholeRadtan, EUROC_CAM0);
     round_trips(&r, "radtan");
     r.cameras[0].camera = Camera::from_params(
         CameraModelKind::PinholeRadtan,
@@ -621,4 +603,24 @@ fn bad_euroc_and_basalt_inputs_give_clear_errors() {
         e.contains("value0.accel_noise_std") && e.contains("isotropic"),
         "{e}"
     );
+}
+
+/// The shared camera fixtures (`shared_data::cameras`) are the values of the files they cite.
+#[test]
+fn fixture_cameras_equal_their_source_files() {
+    let Some(d) = data() else { return };
+    for c in shared_data::cameras::ALL {
+        let (file, i) = c.source;
+        let path = d.join("calib").join(file);
+        let rig = if file.ends_with(".json") {
+            load_basalt_json(&path)
+        } else {
+            load_kalibr(&path, None)
+        }
+        .unwrap_or_else(|e| panic!("{}: {e}", c.label));
+        let cam = &rig.cameras[i];
+        assert_eq!(cam.camera.kind().name(), c.model, "{}", c.label);
+        assert_eq!(cam.camera.params(), c.params, "{}", c.label);
+        assert_eq!((cam.width, cam.height), (c.width, c.height), "{}", c.label);
+    }
 }

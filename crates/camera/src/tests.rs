@@ -6,136 +6,16 @@ use nalgebra::{DMatrix, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Real calibrations (values copied from /work/shared/data/calib): label, model, params, width, height.
+/// Real calibrations (the shared fixtures, values of /work/shared/data/calib): label, model, params,
+/// width, height.
 fn real_cams() -> Vec<(&'static str, CameraModelKind, Vec<f64>, u32, u32)> {
-    use CameraModelKind::*;
-    vec![
-        // EuRoC cam0/cam1 (openvins_euroc_mav/kalibr_imucam_chain.yaml)
-        (
-            "euroc-cam0-radtan",
-            PinholeRadtan,
-            vec![
-                458.654,
-                457.296,
-                367.215,
-                248.375,
-                -0.28340811,
-                0.07395907,
-                0.00019359,
-                1.76187114e-05,
-            ],
-            752,
-            480,
-        ),
-        (
-            "euroc-cam1-radtan",
-            PinholeRadtan,
-            vec![
-                457.587,
-                456.134,
-                379.999,
-                255.238,
-                -0.28368365,
-                0.07451284,
-                -0.00010473,
-                -3.55590700e-05,
-            ],
-            752,
-            480,
-        ),
-        // TUM-VI cam0 (openvins_tum_vi/kalibr_imucam_chain.yaml, equidistant)
-        (
-            "tumvi-cam0-kb4",
-            KannalaBrandt4,
-            vec![
-                190.97847715128717,
-                190.9733070521226,
-                254.93170605935475,
-                256.8974428996504,
-                0.0034823894022493434,
-                0.0007150348452162257,
-                -0.0020532361418706202,
-                0.00020293673591811182,
-            ],
-            512,
-            512,
-        ),
-        // T265 (basalt/t265_kb4_calib.json)
-        (
-            "t265-cam0-kb4",
-            KannalaBrandt4,
-            vec![
-                286.60144163375526,
-                286.4617087423328,
-                422.2765876951761,
-                395.2246466040553,
-                -0.006762412326815424,
-                0.045170283325720005,
-                -0.043515167278210636,
-                0.008374959821591333,
-            ],
-            848,
-            800,
-        ),
-        // basalt/euroc_ds_calib.json, tumvi_512_ds_calib.json
-        (
-            "euroc-cam0-ds",
-            DoubleSphere,
-            vec![
-                349.7560023050409,
-                348.72454229977037,
-                365.89440762590149,
-                249.32995565708704,
-                -0.2409573942178872,
-                0.566996899163044,
-            ],
-            752,
-            480,
-        ),
-        (
-            "tumvi-cam0-ds",
-            DoubleSphere,
-            vec![
-                158.28600034966976,
-                158.2743455478755,
-                254.96116578191652,
-                256.8894394501779,
-                -0.17213086034353242,
-                0.5931177593944744,
-            ],
-            512,
-            512,
-        ),
-        // basalt/euroc_eucm_calib.json, tumvi_512_eucm_calib.json
-        (
-            "euroc-cam0-eucm",
-            Eucm,
-            vec![
-                460.76484651566466,
-                459.4051018049483,
-                365.8937161309615,
-                249.33499869752444,
-                0.5903365915227143,
-                1.127468196965374,
-            ],
-            752,
-            480,
-        ),
-        (
-            "tumvi-cam0-eucm",
-            Eucm,
-            vec![
-                191.14799836282188,
-                191.13150963902817,
-                254.9585771534443,
-                256.88154645599445,
-                0.6291060881178562,
-                1.0418067381860867,
-            ],
-            512,
-            512,
-        ),
-    ]
+    shared_data::cameras::ALL
+        .iter()
+        .map(|c| {
+            let kind = CameraModelKind::from_name(c.model).expect("fixture model name");
+            (c.label, kind, c.params.to_vec(), c.width, c.height)
+        })
+        .collect()
 }
 
 /// Synthetic cameras that exercise other branches (α < ½, strong distortion with a fold, ξ > 0).

@@ -179,6 +179,56 @@ fn check_common(
 /// A rendered stereo EuRoC sequence (smoother): poses, landmarks, ground truth, and per frame
 /// and camera an image and its feature annotations; a measurement stream (filter): the same
 /// without the image channels.
+/// Decodes every message with Foxglove's own Python reader (`mcap` and
+/// `mcap-protobuf-support`, which build the protobuf classes from the descriptor sets the file
+/// carries, as Foxglove does when it opens one) and prints `topic count schema` per channel.
+const PY_READER: &str = r#"
+import sys, collections
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+n = collections.Counter(); names = {}
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, _, proto in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        assert type(proto).DESCRIPTOR.full_name == schema.name, (schema.name, type(proto))
+        n[channel.topic] += 1; names[channel.topic] = schema.name
+for t in sorted(n): print(t, n[t], names[t])
+"#;
+
+/// An independent reader agrees with ours: every message decodes and the counts per topic
+/// match. Required when `ROOTVIO_REQUIRE_PYMCAP=1` (`.ci/run` installs the packages), skipped
+/// with a note when they are missing otherwise.
+fn python_reader_decodes(path: &Path, c: &Channels) {
+    let have = Command::new("python3")
+        .args(["-c", "import mcap, mcap_protobuf"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have {
+        assert!(
+            std::env::var_os("ROOTVIO_REQUIRE_PYMCAP").is_none(),
+            "ROOTVIO_REQUIRE_PYMCAP is set but python3 cannot import mcap and mcap_protobuf"
+        );
+        eprintln!("skipped: python3 mcap / mcap-protobuf-support not installed");
+        return;
+    }
+    let o = Command::new("python3")
+        .args(["-c", PY_READER, path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    ok(&o, "python mcap reader");
+    let got: BTreeMap<String, (u64, String)> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f[0].to_string(), (f[1].parse().unwrap(), f[2].to_string()))
+        })
+        .collect();
+    let want: BTreeMap<String, (u64, String)> = c
+        .iter()
+        .map(|(t, (s, _, _, n))| (t.clone(), (*n, s.clone())))
+        .collect();
+    assert_eq!(got, want, "python mcap reader vs the summary");
+}
+
 #[test]
 fn mcap_out_holds_foxglove_channels() {
     let d = tempfile::tempdir().unwrap();
@@ -196,6 +246,7 @@ fn mcap_out_holds_foxglove_channels() {
     ok(&o, "simulate euroc");
     let (buf, est) = run_with_mcap(&ds, d.path(), "euroc", "smoother");
     let c = channels(&buf);
+    python_reader_decodes(&d.path().join("euroc.mcap"), &c);
     let gt = trajectory::read_euroc(&ds.join("mav0/state_groundtruth_estimate0/data.csv")).unwrap();
     check_common(&c, &buf, &est, gt.poses.len(), 2, 100.0);
     let frames = std::fs::read_to_string(ds.join("mav0/cam0/data.csv"))

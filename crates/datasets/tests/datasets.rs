@@ -99,11 +99,9 @@ fn euroc_micro_excerpt() {
     assert_eq!(rig.cameras.len(), 2);
     let c0 = &rig.cameras[0];
     assert_eq!((c0.width, c0.height), (752, 480));
-    let p = c0.camera.params();
-    assert_eq!(&p[..4], &[458.654, 457.296, 367.215, 248.375]);
     assert_eq!(
-        &p[4..8],
-        &[-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
+        c0.camera.params(),
+        shared_data::cameras::EUROC_CAM0_RADTAN.params
     );
     assert!(
         (c0.t_i_c.t - Vector3::new(-0.0216401454975, -0.064676986768, 0.00981073058949)).norm()

@@ -598,6 +598,85 @@ fn nees_of_known_errors() {
     assert!(r.pos.is_finite());
 }
 
+/// NEES with anisotropic, correlated covariances (eigenvalues spread 1e4, random axes) and
+/// errors drawn from them in the ov_eval frames: orientation in the body frame
+/// (R_gt = R_est Exp(e_R)), position in the world frame. NEES is then exactly the mean of
+/// zᵀz for the standard normal draws z; the same errors injected in the world frame for the
+/// orientation (a frame mix-up) give another value, so the frame convention is what is tested.
+#[test]
+fn nees_with_anisotropic_covariances_in_the_ov_eval_frames() {
+    use nalgebra::Matrix3;
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let gt = random_poses(300, 32);
+    let gauss3 = |r: &mut ChaCha8Rng| {
+        // Box–Muller
+        Vector3::from_fn(|_, _| {
+            let (u, v): (f64, f64) = (r.random_range(1e-12..1.0), r.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        })
+    };
+    let spd = |r: &mut ChaCha8Rng, s: f64| {
+        let q = SO3::exp(&(Vector3::new(r.random(), r.random(), r.random()) * 3.0)).matrix();
+        let d = Matrix3::from_diagonal(&Vector3::new(s * s, s * s * 1e-2, s * s * 1e-4));
+        q * d * q.transpose()
+    };
+    let arr = |m: &Matrix3<f64>| -> [[f64; 3]; 3] {
+        std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+    };
+    let (mut est, mut est_world, mut cov) = (Vec::new(), Vec::new(), Vec::new());
+    let mut want = (0.0, 0.0);
+    for g in &gt {
+        let (co, cp) = (spd(&mut rng, 0.05), spd(&mut rng, 0.3));
+        let (zo, zp) = (gauss3(&mut rng), gauss3(&mut rng));
+        let eo = co.cholesky().unwrap().l() * zo;
+        let ep = cp.cholesky().unwrap().l() * zp;
+        est.push(SE3::new(g.r * SO3::exp(&-eo), g.t - ep));
+        est_world.push(SE3::new(SO3::exp(&-eo) * g.r, g.t - ep));
+        cov.push((arr(&co), arr(&cp)));
+        want.0 += zo.norm_squared();
+        want.1 += zp.norm_squared();
+    }
+    let n = gt.len() as f64;
+    let (want_o, want_p) = (want.0 / n, want.1 / n);
+    let stamp = |v: &[SE3<f64>]| -> Vec<StampedPose> {
+        v.iter()
+            .enumerate()
+            .map(|(k, &pose)| StampedPose {
+                t_ns: k as i64 * 50_000_000,
+                pose,
+            })
+            .collect()
+    };
+    let g = Trajectory::from_poses(stamp(&gt));
+    let nees_of = |poses: &[SE3<f64>]| {
+        let e = Trajectory {
+            poses: stamp(poses),
+            cov: Some(cov.clone()),
+        };
+        evaluate(&g, &e, &opts(AlignMode::None))
+            .unwrap()
+            .report
+            .nees
+            .unwrap()
+    };
+    let r = nees_of(&est);
+    assert!(
+        (r.ori - want_o).abs() < 1e-6 * want_o && (r.pos - want_p).abs() < 1e-6 * want_p,
+        "NEES ori {} (want {want_o}), pos {} (want {want_p})",
+        r.ori,
+        r.pos
+    );
+    // three degrees of freedom each: the draws themselves are χ²(3)
+    assert!((want_o - 3.0).abs() < 0.6 && (want_p - 3.0).abs() < 0.6);
+    let w = nees_of(&est_world);
+    assert!(
+        (w.ori - want_o).abs() > 0.5 * want_o,
+        "a world-frame orientation error should not give the body-frame NEES: {} vs {want_o}",
+        w.ori
+    );
+    assert!((w.pos - want_p).abs() < 1e-6 * want_p);
+}
+
 /// A helix of `n` poses 0.1 s apart.
 fn helix(n: usize) -> Trajectory {
     Trajectory::from_poses(

@@ -5,81 +5,22 @@ use camera::{Camera, CameraModelKind};
 use geometry::{SE3, SO3, Scalar};
 use nalgebra::{SMatrix, SVector, Vector3};
 
-/// One real calibration per model (values from /work/shared/data/calib, as in the camera
-/// crate's tests): label, camera, image width, height.
+/// One real calibration per model (the shared fixtures): label, camera, image width, height.
 pub fn cameras<S: Scalar>() -> Vec<(&'static str, Camera<S>, f64, f64)> {
-    use CameraModelKind::*;
-    let mk = |k, p: &[f64]| Camera::<f64>::from_params(k, p).unwrap().cast();
-    vec![
-        (
-            "euroc-cam0-radtan",
-            mk(
-                PinholeRadtan,
-                &[
-                    458.654,
-                    457.296,
-                    367.215,
-                    248.375,
-                    -0.28340811,
-                    0.07395907,
-                    0.00019359,
-                    1.76187114e-05,
-                ],
-            ),
-            752.0,
-            480.0,
-        ),
-        (
-            "tumvi-cam0-kb4",
-            mk(
-                KannalaBrandt4,
-                &[
-                    190.97847715128717,
-                    190.9733070521226,
-                    254.93170605935475,
-                    256.8974428996504,
-                    0.0034823894022493434,
-                    0.0007150348452162257,
-                    -0.0020532361418706202,
-                    0.00020293673591811182,
-                ],
-            ),
-            512.0,
-            512.0,
-        ),
-        (
-            "euroc-cam0-ds",
-            mk(
-                DoubleSphere,
-                &[
-                    349.7560023050409,
-                    348.72454229977037,
-                    365.89440762590149,
-                    249.32995565708704,
-                    -0.2409573942178872,
-                    0.566996899163044,
-                ],
-            ),
-            752.0,
-            480.0,
-        ),
-        (
-            "euroc-cam0-eucm",
-            mk(
-                Eucm,
-                &[
-                    460.76484651566466,
-                    459.4051018049483,
-                    365.8937161309615,
-                    249.33499869752444,
-                    0.5903365915227143,
-                    1.127468196965374,
-                ],
-            ),
-            752.0,
-            480.0,
-        ),
+    use shared_data::cameras::{EUROC_CAM0_DS, EUROC_CAM0_EUCM, EUROC_CAM0_RADTAN, TUMVI_CAM0_KB4};
+    [
+        EUROC_CAM0_RADTAN,
+        TUMVI_CAM0_KB4,
+        EUROC_CAM0_DS,
+        EUROC_CAM0_EUCM,
     ]
+    .iter()
+    .map(|c| {
+        let kind = CameraModelKind::from_name(c.model).expect("fixture model name");
+        let cam = Camera::<f64>::from_params(kind, c.params).unwrap().cast();
+        (c.label, cam, f64::from(c.width), f64::from(c.height))
+    })
+    .collect()
 }
 
 /// A pose from a translation and a rotation vector.

@@ -5,6 +5,10 @@
 //! then it fails. When the root is present, a missing file or folder below it always fails.
 //! `ROOTVIO_SHARED_DATA=DIR` points the root elsewhere (e.g. to check that the tests fail).
 //! No dependencies, so every crate can take it as a dev-dependency without a cycle.
+//!
+//! It also holds the fixtures typed once for the tests of several crates: [`cameras`].
+
+pub mod cameras;
 
 use std::path::{Path, PathBuf};
 

@@ -538,4 +538,113 @@ mod tests {
     fn panel_qr_matches_faer_f32() {
         check::<f32>(2e-4);
     }
+
+    /// Deterministic test values in [-1, 1).
+    fn vals<T: SqrtScalar>(n: usize, seed: usize) -> Vec<T> {
+        (0..n)
+            .map(|i| T::c((((i * 7919 + seed * 104729) % 2003) as f64) / 1001.5 - 1.0))
+            .collect()
+    }
+
+    /// `Dot` and `ReflectCols` (1–7 columns) on one SIMD path against an f64 scalar reference,
+    /// for every length 0..=67: the 4-accumulator unroll and every tail of 2-, 4-, 8- and
+    /// 16-lane vectors. Returns the worst error relative to `Σ|a·b|`, in units of T's ε.
+    fn kernels_on<T: SqrtScalar, V: Simd>(simd: V) -> f64 {
+        let eps = T::EPSILON.f64();
+        let mut worst = 0.0f64;
+        for n in 0..=67 {
+            let (a, b) = (vals::<T>(n, 1), vals::<T>(n, 2));
+            let d = Dot { a: &a, b: &b }.with_simd(simd).f64();
+            let want: f64 = a.iter().zip(&b).map(|(x, y)| x.f64() * y.f64()).sum();
+            let scale: f64 = 1.0
+                + a.iter()
+                    .zip(&b)
+                    .map(|(x, y)| (x.f64() * y.f64()).abs())
+                    .sum::<f64>();
+            worst = worst.max((d - want).abs() / scale / eps);
+            // reflector I − v vᵀ/τ, v = [1; ess], on N columns of a column-major slice with
+            // column stride cs = m + 3 (the padding must stay untouched)
+            let (m, tau) = (n + 1, T::c(1.7));
+            let cs = m + 3;
+            macro_rules! cols {
+                ($($nc:literal),*) => {$({
+                    let mut a = vals::<T>(($nc - 1) * cs + m + 3, 3);
+                    let orig = a.clone();
+                    let ess = vals::<T>(n, 4);
+                    ReflectCols::<T, $nc> { a: &mut a, cs, ess: &ess, tau }.with_simd(simd);
+                    for c in 0..$nc {
+                        let col = &orig[c * cs..c * cs + m];
+                        let v: Vec<f64> =
+                            std::iter::once(1.0).chain(ess.iter().map(|e| e.f64())).collect();
+                        let vx: f64 = v.iter().zip(col).map(|(x, y)| x * y.f64()).sum();
+                        let k = vx / tau.f64();
+                        let scale = 1.0 + v.iter().zip(col).map(|(x, y)| (x * y.f64()).abs()).sum::<f64>();
+                        for i in 0..m {
+                            let want = col[i].f64() - k * v[i];
+                            let e = (a[c * cs + i].f64() - want).abs() / scale / eps;
+                            worst = worst.max(e);
+                        }
+                        for i in m..cs.min(a.len() - c * cs) {
+                            assert_eq!(a[c * cs + i], orig[c * cs + i], "padding written");
+                        }
+                    }
+                })*};
+            }
+            cols!(1, 2, 3, 4, 5, 6, 7);
+        }
+        worst
+    }
+
+    fn kernels_on_every_path<T: SqrtScalar>() {
+        let mut paths = vec![("scalar", kernels_on::<T, _>(pulp::Scalar::new()))];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = pulp::x86::V3::try_new() {
+                paths.push(("avx2", kernels_on::<T, _>(s)));
+            }
+            if let Some(s) = pulp::x86::V4::try_new() {
+                paths.push(("avx512", kernels_on::<T, _>(s)));
+            }
+        }
+        for (name, worst) in paths {
+            // a length-68 sum in T's precision: a few ε relative to Σ|a·b|
+            assert!(worst < 8.0, "{} {name}: worst error {worst:.2} ε", T::NAME);
+        }
+    }
+
+    #[test]
+    fn simd_kernels_match_scalar_reference_on_every_dispatch_path_f64() {
+        kernels_on_every_path::<f64>();
+    }
+
+    #[test]
+    fn simd_kernels_match_scalar_reference_on_every_dispatch_path_f32() {
+        kernels_on_every_path::<f32>();
+    }
+
+    /// The AVX2-compiled leaf QR and the generic one give bit-identical factors.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn leaf_qr_avx2_and_generic_are_bit_identical() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        for (l, b) in [(9, 1), (23, 5), (37, LEAF - 1), (64, LEAF)] {
+            let a0 = Mat::<f64>::from_fn(l, b, |i, j| {
+                vals::<f64>(1, i * 31 + j * 7 + 1)[0] + if i == j { 2.0 } else { 0.0 }
+            });
+            let (mut p1, mut p2) = (a0.clone(), a0.clone());
+            let (mut h1, mut h2) = (Mat::<f64>::zeros(b, b), Mat::<f64>::zeros(b, b));
+            let k1 = leaf_qr_generic(p1.as_mut(), h1.as_mut(), None, Par::Seq);
+            // SAFETY: the features were detected above.
+            let k2 = unsafe { leaf_qr_avx2(p2.as_mut(), h2.as_mut(), None, Par::Seq) };
+            assert_eq!(k1, k2);
+            assert!(
+                p1 == p2 && h1 == h2,
+                "leaf QR {l}x{b} differs between dispatch paths"
+            );
+        }
+    }
 }

@@ -453,6 +453,44 @@ mod tests {
         assert_eq!(q.rank(), sq.rank());
     }
 
+    /// The SC baseline and its LDLT square root in f32 against the f64 run of the same
+    /// rank-deficient problem (a duplicated kept column and a dependent marginalized one): the
+    /// same ranks, and Hessians within a tolerance scaled to f32's epsilon.
+    #[test]
+    fn schur_and_ldlt_sqrt_in_f32_match_f64_on_a_rank_deficient_problem() {
+        let a = stacked(8, 60, 30, &[(20, 12)], &[(2, 0, 1)]);
+        let a64 = Mat::<f64>::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
+        let a32 = Mat::<f32>::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)] as f32);
+        let (h64, r64) = HessianPrior::marginalize_stacked(a64.as_ref(), 8, 1e-10, Par::Seq);
+        let (h32, r32) = HessianPrior::marginalize_stacked(a32.as_ref(), 8, 1e-5, Par::Seq);
+        assert_eq!((r64, r32), (7, 7), "rank of H_μμ");
+        // f32 rounding of the input and of the accumulation: measured ≈ 1.5 ε (1.7e-7) for H;
+        // 50 ε leaves room for another summation order, not for a lost rank decision.
+        let tol = f32::EPSILON as f64 * 50.0;
+        let eh = rel(h32.h.as_ref(), h64.h.as_ref());
+        let eb = rel(h32.b.as_ref(), h64.b.as_ref());
+        assert!(
+            eh < tol && eb < tol,
+            "SC f32 vs f64: H {eh:.2e}, b {eb:.2e} (tol {tol:.1e})"
+        );
+        let s64 = ldlt_sqrt(h64.h.as_ref(), h64.b.as_ref(), 1e-10);
+        let s32 = ldlt_sqrt(h32.h.as_ref(), h32.b.as_ref(), 1e-5);
+        assert_eq!(
+            (s64.rank(), s32.rank()),
+            (21, 21),
+            "rank of the LDLT square root"
+        );
+        let (hq, bq) = prior_hb(&s32);
+        let eh = rel(from_na(&hq).as_ref(), h64.h.as_ref());
+        let eb = rel(from_na(&bq).as_ref(), h64.b.as_ref());
+        assert!(
+            eh < tol && eb < tol,
+            "LDLT f32: JᵀJ {eh:.2e}, Jᵀr {eb:.2e} (tol {tol:.1e})"
+        );
+        // control: the f32 error is really f32's, far above f64's own
+        assert!(rel(h32.h.as_ref(), h64.h.as_ref()) > 1e3 * f64::EPSILON);
+    }
+
     /// A chain of relative-position factors (invariant to a global translation: the gauge),
     /// marginalized over 150 steps of a 4-variable sliding window. The flat-QR prior keeps the
     /// gauge in its nullspace in f32; the SC (Hessian) prior's figures are printed.
@@ -598,10 +636,16 @@ mod tests {
 
     #[test]
     fn gauge_stays_in_the_nullspace_f32() {
-        let (dsq, _dsc, esq, _esc) = gauge_chain::<f32>();
+        let (dsq, dsc, esq, esc) = gauge_chain::<f32>();
         assert!(
             dsq < 1e-5 && esq < 1e-6,
             "sqrt f32 gauge {dsq:e} eig {esq:e}"
+        );
+        // seed 001 Fig. 4: in f32 the Hessian (SC) prior leaks into the gauge directions and
+        // its smallest eigenvalue leaves zero, by orders of magnitude more than the sqrt prior
+        assert!(
+            dsq * 1e3 < dsc && esq * 1e3 < esc,
+            "f32 gauge error: sqrt {dsq:e} vs SC {dsc:e}; σ_min sqrt {esq:e} vs SC {esc:e}"
         );
     }
 
