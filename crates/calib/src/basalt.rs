@@ -225,13 +225,7 @@ pub fn load_basalt_json(path: &Path) -> Result<Rig, CalibError> {
     }
     let mut cameras = Vec::with_capacity(poses.len());
     for (i, ((p, ci), r)) in poses.iter().zip(intr).zip(res).enumerate() {
-        if r.len() != 2 || r.contains(&0) {
-            return Err(bad(
-                path,
-                format!("value0.resolution[{i}]"),
-                format!("expected [width, height] > 0, got {r:?}"),
-            ));
-        }
+        crate::check_resolution(r).map_err(|m| bad(path, format!("value0.resolution[{i}]"), m))?;
         cameras.push(CameraCalib {
             label: format!("cam{i}"),
             camera: camera(path, i, ci)?,

@@ -181,9 +181,7 @@ fn load_camera(path: &Path, i: usize, t_b_i: &SE3<f64>) -> Result<CameraCalib, C
         &ctx_intr,
         &ctx_coeffs,
     )?;
-    if res.len() != 2 || res.contains(&0) {
-        return Err(ctx_res.bad(format!("expected [width, height] > 0, got {res:?}")));
-    }
+    crate::check_resolution(&res).map_err(|m| ctx_res.bad(m))?;
     let rate_hz = match s.rate_hz {
         Some(_) => Some(positive(path, "rate_hz", &s.rate_hz, false)?),
         None => None,

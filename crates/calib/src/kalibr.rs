@@ -190,9 +190,7 @@ fn kalibr_camera(
         &ctx_intr,
         &ctx_coeffs,
     )?;
-    if res.len() != 2 || res.contains(&0) {
-        return Err(ctx_res.bad(format!("expected [width, height] > 0, got {res:?}")));
-    }
+    crate::check_resolution(&res).map_err(|m| ctx_res.bad(m))?;
     let from_imu_cam = opt(file, key, "T_imu_cam", &e.t_imu_cam)
         .map(|(rows, ctx)| se3_from_rows(&rows, &ctx).map(|t| (t, ctx)))
         .transpose()?;

@@ -111,6 +111,9 @@ pub enum CalibError {
         line: Option<usize>,
         model: String,
     },
+    /// Files that do not go together.
+    #[error("{}: {msg}", .file.display())]
+    Mismatch { file: PathBuf, msg: String },
     /// The rig cannot be expressed in the target format.
     #[error("{}: cannot write {format}: {msg}", .file.display())]
     Unrepresentable {
@@ -133,6 +136,50 @@ fn in_field(field: &Option<String>) -> String {
         .as_ref()
         .map(|f| format!(" (near field `{f}`)"))
         .unwrap_or_default()
+}
+
+/// Loads a rig calibration of either kind: Basalt JSON when the name ends in `.json` or the
+/// content starts with `{`, else a Kalibr camchain YAML (with the Kalibr IMU YAML `imu`, if
+/// given). Passing `imu` with a Basalt file is an error (Basalt JSON carries the IMU noise).
+pub fn load_any(path: &Path, imu: Option<&Path>) -> Result<Rig, CalibError> {
+    if !is_basalt_json(path)? {
+        return load_kalibr(path, imu);
+    }
+    if let Some(imu) = imu {
+        return Err(CalibError::Mismatch {
+            file: imu.to_path_buf(),
+            msg: format!(
+                "a Kalibr IMU YAML goes with a Kalibr camchain, but {} is Basalt JSON (it holds the IMU noise itself)",
+                path.display()
+            ),
+        });
+    }
+    load_basalt_json(path)
+}
+
+/// True when `path` is to be read as Basalt JSON: its name ends in `.json`, or its content
+/// starts with `{` (a YAML camchain never does).
+pub fn is_basalt_json(path: &Path) -> Result<bool, CalibError> {
+    Ok(path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        || read_file(path)?.trim_start().starts_with('{'))
+}
+
+/// Largest image side accepted from a calibration, px (bounds the image buffers allocated).
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+
+/// Checks a `[width, height]` resolution: two sides, each in 1..=[`MAX_IMAGE_SIDE`].
+pub(crate) fn check_resolution(res: &[u32]) -> Result<(), String> {
+    if res.len() != 2 || res.contains(&0) {
+        return Err(format!("expected [width, height] > 0, got {res:?}"));
+    }
+    if res.iter().any(|&v| v > MAX_IMAGE_SIDE) {
+        return Err(format!(
+            "resolution {res:?} is too large: each side must be at most {MAX_IMAGE_SIDE} px"
+        ));
+    }
+    Ok(())
 }
 
 /// Tolerance on the orthonormality of a rotation read from a file (files print ~10 digits).

@@ -624,3 +624,71 @@ fn fixture_cameras_equal_their_source_files() {
         assert_eq!((cam.width, cam.height), (c.width, c.height), "{}", c.label);
     }
 }
+
+#[test]
+fn huge_or_zero_resolutions_are_refused_by_every_reader() {
+    let big = CAM.replace("[640, 480]", "[100000, 100000]");
+    let e = err_kalibr(&big);
+    assert!(
+        e.contains("camchain.yaml:")
+            && e.contains("cam0.resolution")
+            && e.contains("at most 16384"),
+        "{e}"
+    );
+    let e = err_kalibr(&CAM.replace("[640, 480]", "[640, 0]"));
+    assert!(e.contains("expected [width, height] > 0"), "{e}");
+    assert!(err_kalibr(&CAM.replace("[640, 480]", "[16385, 480]")).contains("at most 16384"));
+    // the same rig written as EuRoC sensor.yaml and Basalt JSON (the writers do not check)
+    let (_d, p) = temp("chain.yaml", CAM);
+    let mut rig = load_kalibr(&p, None).unwrap();
+    rig.cameras[0].width = 100_000;
+    rig.imu = Some(ImuCalib {
+        noise: imu::ImuNoise::SIM_DEFAULT,
+        rate_hz: 200.0,
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let yaml = dir.path().join("sensor.yaml");
+    write_euroc_sensor_yaml(&rig.cameras[0], &yaml).unwrap();
+    let e = load_euroc_sensor_yaml(&[&yaml], None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("sensor.yaml") && e.contains("`resolution`") && e.contains("at most 16384"),
+        "{e}"
+    );
+    let json = dir.path().join("calib.json");
+    write_basalt_json(&rig, &json).unwrap();
+    let e = load_basalt_json(&json).unwrap_err().to_string();
+    assert!(
+        e.contains("calib.json")
+            && e.contains("value0.resolution[0]")
+            && e.contains("at most 16384"),
+        "{e}"
+    );
+}
+
+#[test]
+fn load_any_tells_basalt_json_by_name_or_content() {
+    let Some(d) = data() else { return };
+    let json = d.join("calib/basalt/euroc_ds_calib.json");
+    let want = load_basalt_json(&json).unwrap();
+    // Basalt JSON under a YAML name: read as JSON, not "malformed YAML"
+    let (_t, p) = temp("calib.yaml", &std::fs::read_to_string(&json).unwrap());
+    assert!(is_basalt_json(&p).unwrap());
+    assert_eq!(load_any(&p, None).unwrap(), want);
+    assert_eq!(load_any(&json, None).unwrap(), want);
+    // a Kalibr IMU file does not go with it
+    let imu = d.join("calib/openvins_euroc_mav/kalibr_imu_chain.yaml");
+    let e = load_any(&p, Some(&imu)).unwrap_err().to_string();
+    assert!(
+        e.contains("kalibr_imu_chain.yaml") && e.contains("calib.yaml is Basalt JSON"),
+        "{e}"
+    );
+    // Kalibr still loads, with its IMU file
+    let chain = d.join("calib/openvins_euroc_mav/kalibr_imucam_chain.yaml");
+    assert!(!is_basalt_json(&chain).unwrap());
+    assert_eq!(
+        load_any(&chain, Some(&imu)).unwrap(),
+        load_kalibr(&chain, Some(&imu)).unwrap()
+    );
+}

@@ -1,8 +1,9 @@
 //! `rootvio info`: describe and validate a dataset.
 //!
-//! Reads the whole dataset like a linter (every CSV line, every referenced image file, image
-//! sizes on a sample, time order), prints what it holds and every problem with its location.
-//! Exit code 2 when the dataset is unusable; recoverable faults are warnings with counts.
+//! Reads the whole dataset like a linter (every CSV line, every referenced image file decoded in
+//! full, time order), prints what it holds and every problem with its location.
+//! Exit code 2 when the dataset is unusable or an image cannot be decoded; recoverable faults
+//! are warnings with counts.
 
 use crate::CliError;
 use clap::Args;
@@ -44,7 +45,8 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
             .map(crate::cmd_run::load_calib)
             .transpose()?,
     };
-    let report = datasets::validate(&a.path, &opts);
+    let mut report = datasets::validate(&a.path, &opts);
+    let images = check_images(&report.images);
     // nothing could be indexed: the first error is the one-line message
     let Some(info) = &report.info else {
         return Err(match report.errors.into_iter().next() {
@@ -53,7 +55,38 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
         });
     };
     print!("{}", describe(info));
+    if !report.images.is_empty() {
+        println!(
+            "images:       {} decoded, {} unreadable",
+            images.checked - images.unreadable.len(),
+            images.unreadable.len()
+        );
+    }
+    // unreadable images are errors here (a run would drop their frames)
+    let first_images: Vec<String> = images
+        .unreadable
+        .iter()
+        .take(SHOWN_IMAGES)
+        .map(|(p, e)| format!("{}: {e}", p.display()))
+        .collect();
+    for (p, e) in images.unreadable.iter().take(a.max_problems) {
+        report.errors.push(datasets::DatasetError::File {
+            path: p.clone(),
+            msg: e.clone(),
+        });
+    }
+    report.errors_omitted += images.unreadable.len().saturating_sub(a.max_problems);
     print!("{}", problems(&report, a.max_problems));
+    if !images.unreadable.is_empty() {
+        let n = images.unreadable.len();
+        let more = if n > SHOWN_IMAGES { ", ..." } else { "" };
+        return Err(CliError::Msg(format!(
+            "{}: {n} of {} images unreadable: {}{more}",
+            a.path.display(),
+            images.checked,
+            first_images.join("; ")
+        )));
+    }
     if report.usable() {
         Ok(())
     } else {
@@ -67,6 +100,32 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
             "{}: unusable, {n} error(s); first: {first}",
             a.path.display()
         )))
+    }
+}
+
+/// Unreadable images named in the one-line error.
+const SHOWN_IMAGES: usize = 3;
+
+/// The outcome of decoding every image.
+#[derive(Debug, Default)]
+pub struct ImageCheck {
+    /// Images decoded (or tried).
+    pub checked: usize,
+    /// The ones that failed, with why, in dataset order.
+    pub unreadable: Vec<(PathBuf, String)>,
+}
+
+/// Decodes every image in parallel and drops the pixels at once (memory stays at about one
+/// image per thread); collects the failures in input order.
+pub fn check_images(files: &[PathBuf]) -> ImageCheck {
+    use rayon::prelude::*;
+    let unreadable = files
+        .par_iter()
+        .filter_map(|f| datasets::check_png(f).err().map(|e| (f.clone(), e)))
+        .collect();
+    ImageCheck {
+        checked: files.len(),
+        unreadable,
     }
 }
 

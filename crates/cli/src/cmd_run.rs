@@ -202,20 +202,17 @@ pub fn execute(a: RunArgs) -> Result<(), CliError> {
     }
 }
 
-/// Loads `--calib`: Basalt JSON by extension, otherwise a Kalibr camchain (with the
-/// `kalibr_imu_chain.yaml` beside it when present).
+/// Loads `--calib`: Basalt JSON (by extension or content, see [`calib::load_any`]), otherwise
+/// a Kalibr camchain (with the `kalibr_imu_chain.yaml` beside it when present).
 pub fn load_calib(path: &Path) -> Result<calib::Rig, CliError> {
-    let json = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
-    if json {
-        calib::load_basalt_json(path)
+    let imu = path.with_file_name("kalibr_imu_chain.yaml");
+    let imu = (imu.is_file() && imu != path).then_some(imu);
+    let imu = if calib::is_basalt_json(path).map_err(CliError::msg)? {
+        None
     } else {
-        let imu = path.with_file_name("kalibr_imu_chain.yaml");
-        let imu = (imu.is_file() && imu != path).then_some(imu);
-        calib::load_kalibr(path, imu.as_deref())
-    }
-    .map_err(CliError::msg)
+        imu
+    };
+    calib::load_any(path, imu.as_deref()).map_err(CliError::msg)
 }
 
 /// The front end as the pipeline's [`FrontStage`], summing its per-frame counts.

@@ -56,7 +56,8 @@ pub struct SimulateArgs {
     /// IMU noise: EuRoC ADIS16448 or seed 000 Table II (default euroc for euroc and mcap, sim otherwise).
     #[arg(long, value_parser = str::parse::<NoisePreset>, value_name = "euroc|sim")]
     pub noise: Option<NoisePreset>,
-    /// Rig calibration to simulate instead of the default (Kalibr camchain-imucam YAML).
+    /// Rig calibration to simulate instead of the default (Kalibr camchain-imucam YAML, or
+    /// Basalt JSON, told by the `.json` name or `{` content).
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Kalibr IMU YAML for --calib (noise densities and rate).
@@ -83,6 +84,9 @@ pub struct SimulateArgs {
     pub overwrite: bool,
 }
 
+/// Largest `--max-features` (features per camera and frame).
+const MAX_FEATURES: usize = 10_000;
+
 fn config(a: &SimulateArgs) -> Result<SimConfig, CliError> {
     let format = a.format;
     let mut c = SimConfig::new(format);
@@ -97,11 +101,14 @@ fn config(a: &SimulateArgs) -> Result<SimConfig, CliError> {
     c.cam_rate_hz = a.rate_cam;
     c.noise = a.noise;
     if let Some(p) = &a.calib {
-        c.rig = Some(calib::load_kalibr(p, a.calib_imu.as_deref()).map_err(CliError::msg)?);
+        c.rig = Some(calib::load_any(p, a.calib_imu.as_deref()).map_err(CliError::msg)?);
     }
     c.mono = a.mono;
-    if a.max_features == 0 {
-        return Err(CliError::Msg("--max-features must be at least 1".into()));
+    if !(1..=MAX_FEATURES).contains(&a.max_features) {
+        return Err(CliError::Msg(format!(
+            "--max-features {} must be in 1..={MAX_FEATURES}",
+            a.max_features
+        )));
     }
     c.features.max_per_cam = a.max_features;
     if !(a.pixel_noise.is_finite() && a.pixel_noise >= 0.0) {

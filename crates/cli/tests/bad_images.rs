@@ -200,6 +200,30 @@ fn euroc_faults_stop_with_one_line_or_are_counted() {
     std::fs::write(&images(&d, "cam1")[35], b"XXXXXXXX not a png").unwrap();
     run_ok(&d, &[], &[("unreadable_image", 3)]);
     run_ok(&d, &["--backend", "filter"], &[("unreadable_image", 3)]);
+    // `info` decodes every image: the three fail it with one line naming the first ones
+    let o = rootvio(&["info", s(&d)]);
+    assert_one_line_error(
+        &o,
+        &[
+            "3 of ",
+            " images unreadable: ",
+            s(&cam0[15]),
+            s(&cam0[25]),
+            "corrupt PNG",
+        ],
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("images:       ") && out.contains(", 3 unreadable"),
+        "{out}"
+    );
+    let o = rootvio(&["info", s(&base)]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && out.contains(", 0 unreadable"),
+        "{out}{}",
+        stderr(&o)
+    );
 
     // no IMU where VIO is asked (VO still runs)
     let d = copy(&base, root, "noimu");

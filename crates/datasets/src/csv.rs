@@ -3,7 +3,8 @@
 
 use crate::error::{DatasetError, FaultKind, Sink};
 use crate::text::{
-    Line, Lines, ScanEnd, is_comment, parse_f64, parse_ns, scan_data_lines, split_fields,
+    Line, Lines, ScanEnd, is_comment, parse_f64, parse_ns, scan_data_lines, seconds_hint,
+    split_fields,
 };
 use measurement::ImuSample;
 use nalgebra::Vector3;
@@ -50,6 +51,18 @@ impl ImuCsv {
                 Err(msg) => return Some(Err(DatasetError::line(path, no, msg))),
             };
             if let Some((t_prev, l_prev)) = self.last {
+                let hint = seconds_hint(s.t_ns);
+                if s.t_ns == t_prev && !hint.is_empty() {
+                    // stamps in seconds collide by the hundred: an error, not dropped rows
+                    return Some(Err(DatasetError::line(
+                        path,
+                        no,
+                        format!(
+                            "duplicate IMU time stamp {} (as line {l_prev}){hint}",
+                            s.t_ns
+                        ),
+                    )));
+                }
                 if s.t_ns == t_prev {
                     return Some(Ok(ImuItem::Duplicate(DatasetError::line(
                         path,
@@ -62,7 +75,7 @@ impl ImuCsv {
                         path,
                         no,
                         format!(
-                            "IMU time stamps not sorted: {} after {t_prev} (line {l_prev})",
+                            "IMU time stamps not sorted: {} after {t_prev} (line {l_prev}){hint}",
                             s.t_ns
                         ),
                     )));
@@ -177,7 +190,11 @@ pub(crate) fn scan_cam_index(path: &Path, image_dir: &Path, sink: &mut Sink) -> 
                         sink.error(DatasetError::line(
                             path,
                             no,
-                            format!("duplicate frame time stamp {t} (as line {})", prev.line),
+                            format!(
+                                "duplicate frame time stamp {t} (as line {}){}",
+                                prev.line,
+                                seconds_hint(t)
+                            ),
                         ));
                         return;
                     }
@@ -186,8 +203,10 @@ pub(crate) fn scan_cam_index(path: &Path, image_dir: &Path, sink: &mut Sink) -> 
                             path,
                             no,
                             format!(
-                                "frame time stamps not sorted: {t} after {} (line {})",
-                                prev.t_ns, prev.line
+                                "frame time stamps not sorted: {t} after {} (line {}){}",
+                                prev.t_ns,
+                                prev.line,
+                                seconds_hint(t)
                             ),
                         ));
                         return;
@@ -230,8 +249,9 @@ pub(crate) fn scan_numeric_rows(path: &Path, accepted: &[usize], sink: &mut Sink
                         path,
                         no,
                         format!(
-                            "{what} time stamp {t} (line {last_line} has {})",
-                            span.last_ns
+                            "{what} time stamp {t} (line {last_line} has {}){}",
+                            span.last_ns,
+                            seconds_hint(t)
                         ),
                     ));
                 } else {
@@ -321,8 +341,9 @@ mod tests {
     #[test]
     fn imu_bad_rows_name_file_and_line() {
         let text = format!(
-            "{HDR}1000,0,0,0,0,0,9.8\n2000,nan,0,0,0,0,9.8\n3000,0,inf,0,0,0,9.8\n4000,0,0,x,0,0,9.8\n\
-             5000,0,0,0,0,0,9.8\n5000,1,0,0,0,0,9.8\n4500,0,0,0,0,0,9.8\n6000,0,0\n7000,0,0,0"
+            "{HDR}1000000001000,0,0,0,0,0,9.8\n1000000002000,nan,0,0,0,0,9.8\n1000000003000,0,inf,0,0,0,9.8\n\
+             1000000004000,0,0,x,0,0,9.8\n1000000005000,0,0,0,0,0,9.8\n1000000005000,1,0,0,0,0,9.8\n\
+             1000000004500,0,0,0,0,0,9.8\n1000000006000,0,0\n1000000007000,0,0,0"
         );
         let (s, sink, p, _d) = lint_imu(&text);
         let msgs: Vec<String> = sink.errors.iter().map(|e| e.to_string()).collect();
@@ -344,7 +365,8 @@ mod tests {
             msgs[2]
         );
         assert!(
-            msgs[3].starts_with(&at(8)) && msgs[3].contains("not sorted: 4500 after 5000"),
+            msgs[3].starts_with(&at(8))
+                && msgs[3].contains("not sorted: 1000000004500 after 1000000005000"),
             "{}",
             msgs[3]
         );
@@ -362,7 +384,8 @@ mod tests {
         assert_eq!(sink.faults.count(FaultKind::DuplicateImuStamp), 1);
         let dup = sink.faults.first()[0].error.to_string();
         assert!(
-            dup.starts_with(&at(7)) && dup.contains("duplicate IMU time stamp 5000 (as line 6)"),
+            dup.starts_with(&at(7))
+                && dup.contains("duplicate IMU time stamp 1000000005000 (as line 6)"),
             "{dup}"
         );
         assert_eq!(s.unwrap().count, 2); // rows at 1000 and 5000

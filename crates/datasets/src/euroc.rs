@@ -11,11 +11,12 @@ use std::path::{Path, PathBuf};
 
 /// The `mav0` folder of `path` (`path/mav0`, or `path` itself when it is one).
 pub(crate) fn resolve(path: &Path) -> Option<PathBuf> {
+    // `exists`, not `is_file`: a data.csv that is a folder is reported as such by the scan
     let m = path.join("mav0");
-    if m.join("cam0/data.csv").is_file() || m.join("imu0/data.csv").is_file() {
+    if m.join("cam0/data.csv").exists() || m.join("imu0/data.csv").exists() {
         return Some(m);
     }
-    (path.join("cam0/data.csv").is_file() && path.join("cam0/data").is_dir())
+    (path.join("cam0/data.csv").exists() && path.join("cam0/data").is_dir())
         .then(|| path.to_path_buf())
 }
 
@@ -76,7 +77,7 @@ pub(crate) fn scan(
         return None;
     }
     let imu_csv = mav0.join("imu0/data.csv");
-    let imu = if imu_csv.is_file() {
+    let imu = if imu_csv.exists() {
         scan_imu(&imu_csv, sink).map(|samples| ImuStream {
             name: "imu0".into(),
             samples,

@@ -5,6 +5,17 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
+/// Refuses a header size beyond [`calib::MAX_IMAGE_SIDE`] before its pixels are allocated.
+fn bounded(width: u32, height: u32) -> Result<(u32, u32), String> {
+    let max = calib::MAX_IMAGE_SIDE;
+    if width > max || height > max {
+        return Err(format!(
+            "PNG header says {width}x{height} px, more than {max} px a side"
+        ));
+    }
+    Ok((width, height))
+}
+
 /// Reads only the PNG header: (width, height).
 pub(crate) fn png_size(path: &Path) -> Result<(u32, u32), String> {
     let f = File::open(path).map_err(|e| e.to_string())?;
@@ -12,7 +23,27 @@ pub(crate) fn png_size(path: &Path) -> Result<(u32, u32), String> {
     let info = dec
         .read_header_info()
         .map_err(|e| format!("not a PNG: {e}"))?;
-    Ok((info.width, info.height))
+    bounded(info.width, info.height)
+}
+
+/// Decodes a whole PNG file and drops the pixels: `Ok((width, height))` when every row
+/// decodes, else why not (truncated file, corrupt data, bad checksum).
+pub fn check_png(path: &Path) -> Result<(u32, u32), String> {
+    let f = File::open(path).map_err(|e| e.to_string())?;
+    let mut dec = png::Decoder::new(BufReader::with_capacity(1 << 16, f));
+    dec.set_transformations(png::Transformations::IDENTITY);
+    let mut reader = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
+    bounded(reader.info().width, reader.info().height)?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| "PNG too large".to_string())?;
+    let mut buf = vec![0u8; size];
+    let out = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("corrupt PNG: {e}"))?;
+    // the image data must end cleanly (IEND after the last IDAT, checksums right)
+    reader.finish().map_err(|e| format!("corrupt PNG: {e}"))?;
+    Ok((out.width, out.height))
 }
 
 /// Decodes a PNG file to a grayscale image: 8-bit gray stays 8-bit, 16-bit gray stays 16-bit,
@@ -22,6 +53,7 @@ pub(crate) fn decode_png(path: &Path) -> Result<GrayImage, String> {
     let mut dec = png::Decoder::new(BufReader::with_capacity(1 << 16, f));
     dec.set_transformations(png::Transformations::EXPAND);
     let mut reader = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
+    bounded(reader.info().width, reader.info().height)?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| "PNG too large".to_string())?;
@@ -160,6 +192,27 @@ pub(crate) fn raw_to_gray(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn huge_header_sizes_are_refused_before_decoding() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("huge.png");
+        let f = File::create(&p).unwrap();
+        let mut enc = png::Encoder::new(f, 100_000, 20);
+        enc.set_color(png::ColorType::Grayscale);
+        // a header and a bit of image data (far too little)
+        let mut w = enc.write_header().unwrap();
+        w.write_chunk(png::chunk::IDAT, &[0x78, 0x01, 0, 0, 0])
+            .unwrap();
+        drop(w);
+        for e in [
+            png_size(&p).unwrap_err(),
+            decode_png(&p).unwrap_err(),
+            check_png(&p).unwrap_err(),
+        ] {
+            assert!(e.contains("100000x20 px, more than 16384"), "{e}");
+        }
+    }
 
     #[test]
     fn raw_conversions() {

@@ -22,6 +22,7 @@ mod worker;
 
 pub use crate::csv::Span;
 pub use crate::error::{DatasetError, Fault, FaultKind, FaultLog};
+pub use crate::image::check_png;
 pub use crate::ros::{
     MCAP_CALIB_FILE, MCAP_GROUND_TRUTH_FILE, MCAP_IMU_CALIB_FILE, Ros2McapWriter, TopicInfo,
     TopicKind,
@@ -269,6 +270,9 @@ pub struct Report {
     pub errors_omitted: usize,
     /// Recoverable faults: the reader skips these items.
     pub faults: FaultLog,
+    /// The image files the stream would decode (EuRoC, KITTI; empty for MCAP and feature
+    /// streams), for a full decode check with [`check_png`].
+    pub images: Vec<PathBuf>,
 }
 
 impl Report {
@@ -369,9 +373,14 @@ impl Dataset {
 /// sizes on a sample, time order; collects every problem instead of stopping at the first.
 pub fn validate(path: &Path, opts: &OpenOptions) -> Report {
     let mut sink = Sink::new(false);
-    let info = scan(path, opts, &mut sink).map(|(i, _)| i);
+    let found = scan(path, opts, &mut sink);
+    let images = match found.as_ref().map(|(_, s)| s) {
+        Some(Source::Images { jobs, .. }) => jobs.iter().flat_map(|j| j.files.clone()).collect(),
+        _ => Vec::new(),
+    };
     Report {
-        info,
+        info: found.map(|(i, _)| i),
+        images,
         errors: sink.errors,
         errors_omitted: sink.errors_omitted,
         faults: sink.faults,

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap};
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read};
+use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -247,12 +247,52 @@ fn kind_of(c: &mcap::Channel<'_>) -> TopicKind {
     }
 }
 
+/// MCAP opcode of the footer record (the last record before the closing magic).
+const OP_FOOTER: u8 = 0x02;
+
+/// Walks the top-level records (opcode, u64 length, content) and checks that each fits in the
+/// rest of the file, so that no garbage length is ever allocated. Stops at the footer, or where
+/// fewer than a record header's bytes remain (the MCAP reader reports what is wrong there).
+fn check_record_lengths(path: &Path, f: &File, file_len: u64) -> Result<(), DatasetError> {
+    let mut r = BufReader::with_capacity(1 << 16, f);
+    let mut pos = 8u64; // after the magic
+    r.seek(SeekFrom::Start(pos))
+        .map_err(|e| DatasetError::io(path, e))?;
+    let mut head = [0u8; 9];
+    while file_len.saturating_sub(pos) >= 9 {
+        r.read_exact(&mut head)
+            .map_err(|e| DatasetError::io(path, e))?;
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        let left = file_len - pos - 9;
+        if len > left {
+            return Err(DatasetError::file(
+                path,
+                format!(
+                    "corrupt MCAP: record at byte {pos} (opcode 0x{:02x}) claims {len} bytes, \
+                     the file has {file_len} bytes ({left} after the record header)",
+                    head[0]
+                ),
+            ));
+        }
+        if head[0] == OP_FOOTER {
+            break;
+        }
+        // len ≤ left < file size, which fits in i64
+        r.seek_relative(len as i64)
+            .map_err(|e| DatasetError::io(path, e))?;
+        pos += 9 + len;
+    }
+    Ok(())
+}
+
 fn open_reader(path: &Path) -> Result<mcap::io::MessageReader<BufReader<File>>, DatasetError> {
-    let f = File::open(path).map_err(|e| DatasetError::io(path, e))?;
+    let mut f = File::open(path).map_err(|e| DatasetError::io(path, e))?;
     // Without a limit a garbage length field makes the mcap reader allocate it (capacity-
-    // overflow panic or out of memory). A record in the file is shorter than the file; one
-    // decompressed from a chunk may be longer, but no camera image comes near 1 GiB.
+    // overflow panic or out of memory). Top-level records are checked against the file size
+    // first; one decompressed from a chunk may be longer, but no camera image comes near 1 GiB.
     let len = f.metadata().map_err(|e| DatasetError::io(path, e))?.len();
+    check_record_lengths(path, &f, len)?;
+    f.rewind().map_err(|e| DatasetError::io(path, e))?;
     let limit = usize::try_from(len).unwrap_or(usize::MAX).max(1 << 30);
     // Chunk CRCs are checked before any message of the chunk is yielded: without the check a
     // damaged zstd chunk may decompress to garbage images without any error.

@@ -28,6 +28,9 @@ pub(crate) struct Line<'a> {
 
 impl Lines {
     pub fn open(path: &Path) -> Result<Self, DatasetError> {
+        if path.is_dir() {
+            return Err(DatasetError::file(path, "is a directory, not a file"));
+        }
         let f = File::open(path).map_err(|e| DatasetError::io(path, e))?;
         Ok(Lines {
             path: path.to_path_buf(),
@@ -170,9 +173,29 @@ pub(crate) fn is_comment(text: &str) -> bool {
     t.is_empty() || t.starts_with('#')
 }
 
-/// An integer nanosecond time stamp.
+/// Time stamps below this (1000 s, as nanoseconds) that collide were most likely written in
+/// seconds (datasets start at a clock's epoch time, the simulator at 1000 s).
+const SECONDS_LIKE_NS: i64 = 1_000_000_000_000;
+
+/// What a time column in seconds is told.
+pub(crate) const SECONDS_HINT: &str =
+    "time stamps look like seconds; EuRoC csv files use integer nanoseconds";
+
+/// The hint for a duplicated (or unsorted) stamp `t` that looks like seconds, else "".
+pub(crate) fn seconds_hint(t: i64) -> String {
+    if t.abs() < SECONDS_LIKE_NS {
+        format!(": {SECONDS_HINT}")
+    } else {
+        String::new()
+    }
+}
+
+/// An integer nanosecond time stamp (a decimal number is refused as seconds).
 pub(crate) fn parse_ns(field: &str, what: &str) -> Result<i64, String> {
     let f = field.trim();
+    if f.contains('.') && f.parse::<f64>().is_ok_and(f64::is_finite) {
+        return Err(format!("{what} '{f}': {SECONDS_HINT}"));
+    }
     if f.is_empty()
         || !f
             .bytes()

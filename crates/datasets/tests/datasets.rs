@@ -253,6 +253,62 @@ fn euroc_missing_files() {
     );
 }
 
+/// Misleading messages (issue 16 item 7): a data.csv that is a folder, times in seconds.
+#[test]
+fn euroc_csv_folder_and_seconds_are_named() {
+    const HINT: &str = "time stamps look like seconds; EuRoC csv files use integer nanoseconds";
+    for csv in ["cam0/data.csv", "imu0/data.csv"] {
+        let Some((d, m)) = euroc_copy(3) else { return };
+        std::fs::remove_file(m.join(csv)).unwrap();
+        std::fs::create_dir(m.join(csv)).unwrap();
+        for path in [d.path(), m.as_path()] {
+            let e = err_of(Dataset::open(path));
+            assert!(
+                e.contains(&format!("{csv}: is a directory, not a file")),
+                "{e}"
+            );
+        }
+    }
+    // seconds with a decimal point: refused on the first row, in every csv
+    let Some((_d, m)) = euroc_copy(3) else { return };
+    for csv in ["cam0/data.csv", "imu0/data.csv"] {
+        edit(&m.join(csv), |l| {
+            let t: i64 = l[1].split(',').next().unwrap().parse().unwrap();
+            l[1] = l[1].replacen(&t.to_string(), &format!("{:.6}", t as f64 * 1e-9), 1);
+        });
+        let e = err_of(Dataset::open(&m));
+        assert!(
+            e.contains(&format!("{csv}:2: time stamp '14")) && e.contains(HINT),
+            "{e}"
+        );
+        edit(&m.join(csv), |l| {
+            l.remove(1);
+        });
+    }
+    // whole seconds: rows collide; an error with the hint (not dropped rows)
+    for csv in ["cam0/data.csv", "cam1/data.csv", "imu0/data.csv"] {
+        edit(&m.join(csv), |l| {
+            for (i, row) in l.iter_mut().enumerate().skip(1) {
+                let rest = row.split_once(',').unwrap().1.to_string();
+                *row = format!("{},{rest}", 1 + i / 3);
+            }
+        });
+    }
+    let e = err_of(Dataset::open(&m));
+    assert!(
+        e.contains("cam0/data.csv:3: duplicate frame time stamp 1") && e.contains(HINT),
+        "{e}"
+    );
+    let r = validate(&m, &OpenOptions::default());
+    let msgs: Vec<String> = r.errors.iter().map(|e| e.to_string()).collect();
+    assert!(
+        msgs.iter()
+            .any(|e| e.contains("imu0/data.csv:3: duplicate IMU time stamp 1") && e.contains(HINT)),
+        "{msgs:?}"
+    );
+    assert_eq!(r.faults.count(FaultKind::DuplicateImuStamp), 0);
+}
+
 #[test]
 fn euroc_bad_csv_lines() {
     let Some((_d, m)) = euroc_copy(3) else { return };
@@ -775,6 +831,28 @@ fn mcap_bad_input() {
     std::fs::write(&junk, &j).unwrap();
     let e = err_of(Dataset::open(&junk));
     assert!(e.contains("junk.mcap: corrupt MCAP"), "{e}");
+    // a small file whose second record claims 1 GiB: refused before anything is allocated
+    let big = d.path().join("big.mcap");
+    let mut j = bytes[..8].to_vec();
+    j.push(0x01); // header record: profile "", library "x"
+    j.extend_from_slice(&9u64.to_le_bytes());
+    j.extend_from_slice(&[0, 0, 0, 0, 1, 0, 0, 0, b'x']);
+    let at = j.len();
+    j.push(0x03); // a schema record of 1 GiB
+    j.extend_from_slice(&(1u64 << 30).to_le_bytes());
+    j.resize(139, 0x5a);
+    std::fs::write(&big, &j).unwrap();
+    for e in [
+        err_of(Dataset::open(&big)),
+        validate(&big, &OpenOptions::default()).errors[0].to_string(),
+    ] {
+        assert!(
+            e.contains(&format!(
+                "big.mcap: corrupt MCAP: record at byte {at} (opcode 0x03) claims 1073741824 bytes, the file has 139 bytes"
+            )),
+            "{e}"
+        );
+    }
     // IMU only: no image topic
     let p = d.path().join("imu.mcap");
     let mut w = Ros2McapWriter::create(&p).unwrap();

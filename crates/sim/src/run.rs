@@ -259,6 +259,7 @@ fn load_samples(cfg: &SimConfig, path: &Path, rig: &Rig) -> Result<Vec<(i64, SE3
             traj.poses.len()
         )));
     }
+    check_continuity(path, &traj.poses)?;
     let kitti = match cfg.input_frame {
         InputFrame::KittiCamera => true,
         InputFrame::Body => false,
@@ -279,6 +280,86 @@ fn load_samples(cfg: &SimConfig, path: &Path, rig: &Rig) -> Result<Vec<(i64, SE3
             }
         })
         .collect())
+}
+
+/// A time gap is refused when longer than this many median sample periods...
+const GAP_PERIODS: i64 = 10;
+/// ... and longer than this, ns (TUM-VI's motion capture drops out for up to 1.1 s, which the
+/// spline bridges).
+const GAP_MIN_NS: i64 = 2_000_000_000;
+/// Fastest speed between consecutive samples, m/s.
+const MAX_SPEED: f64 = 100.0;
+/// A rotation between consecutive samples over this, rad (90°), ...
+const MAX_ROTATION_STEP: f64 = std::f64::consts::FRAC_PI_2;
+/// ... is refused when faster than this, rad/s (TUM-VI turns 130° across a 1.1 s dropout).
+const MAX_ROTATION_RATE: f64 = 10.0;
+
+/// Refuses a trajectory with a time gap (over [`GAP_PERIODS`] median periods and over
+/// [`GAP_MIN_NS`]), a position jump faster than [`MAX_SPEED`] or a rotation jump over
+/// [`MAX_ROTATION_STEP`] at over [`MAX_ROTATION_RATE`] between consecutive samples: a spline through them would invent the
+/// motion. The error names the file, the line (or pose number) and time of the later sample.
+fn check_continuity(path: &Path, poses: &[StampedPose]) -> Result<(), SimError> {
+    if poses.len() < 2 {
+        return Ok(());
+    }
+    let mut d: Vec<i64> = poses.windows(2).map(|w| w[1].t_ns - w[0].t_ns).collect();
+    d.sort_unstable();
+    let median = d[d.len() / 2];
+    let gap_limit = (median.saturating_mul(GAP_PERIODS)).max(GAP_MIN_NS);
+    let lines = data_lines(path, poses.len());
+    for (i, w) in poses.windows(2).enumerate() {
+        let (a, b) = (&w[0], &w[1]);
+        let dt = b.t_ns - a.t_ns;
+        let dt_s = dt as f64 * 1e-9;
+        let dist = (b.pose.t - a.pose.t).norm();
+        let rot = (a.pose.r.inverse() * b.pose.r).angle();
+        let problem = if dt > gap_limit {
+            Some(format!(
+                "time gap of {dt_s:.3} s after the previous pose (median period {:.4} s)",
+                median as f64 * 1e-9
+            ))
+        } else if dist > MAX_SPEED * dt_s {
+            Some(format!(
+                "position jumps {dist:.3} m in {dt_s:.4} s ({:.0} m/s, more than {MAX_SPEED} m/s)",
+                dist / dt_s
+            ))
+        } else if rot > MAX_ROTATION_STEP && rot > MAX_ROTATION_RATE * dt_s {
+            Some(format!(
+                "orientation jumps {:.1}° in {dt_s:.4} s ({:.0}°/s)",
+                rot.to_degrees(),
+                (rot / dt_s).to_degrees()
+            ))
+        } else {
+            None
+        };
+        if let Some(p) = problem {
+            let at = match &lines {
+                Some(l) => format!("{}:{}", path.display(), l[i + 1]),
+                None => format!("{}: pose {}", path.display(), i + 2),
+            };
+            return Err(SimError::Input(format!(
+                "{at}: t = {:.6} s: {p}; split the trajectory or fill the gap",
+                b.t_ns as f64 * 1e-9
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The 1-based line numbers of the data lines of a pose file (not empty, not a `#` comment),
+/// when there is exactly one per pose (else `None`: the error names the pose number).
+fn data_lines(path: &Path, n: usize) -> Option<Vec<usize>> {
+    let text = fs::read_to_string(path).ok()?;
+    let lines: Vec<usize> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| {
+            let l = l.trim_start();
+            !l.is_empty() && !l.starts_with('#')
+        })
+        .map(|(i, _)| i + 1)
+        .collect();
+    (lines.len() == n).then_some(lines)
 }
 
 fn median_spacing_ns(s: &[(i64, SE3<f64>)]) -> i64 {

@@ -646,3 +646,37 @@ fn a_file_trajectory_is_followed_to_the_millimetre() {
     let e = simulate(&cfg, &out, &|_, _| {}).unwrap_err().to_string();
     assert!(e.contains("bad.tum"), "{e}");
 }
+
+#[test]
+fn trajectory_gaps_and_jumps_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let rig = euroc_rig(20.0, 200.0, EUROC_NOISE);
+    let s = paths::room_flight(T0, 4.0, 2, &rig.cameras[0].t_i_c);
+    let poses: Vec<trajectory::StampedPose> = s
+        .iter()
+        .map(|&(t_ns, pose)| trajectory::StampedPose { t_ns, pose })
+        .collect();
+    let k = poses.len() / 2;
+    let out = d.path().join("out");
+    // each damage applies to every pose from k on; the error names the line of pose k
+    let cases: [(&str, &str, fn(&mut trajectory::StampedPose)); 3] = [
+        ("gap", "time gap of 5.050 s", |p| p.t_ns += 5_000_000_000),
+        ("jump", "position jumps", |p| p.pose.t.x += 50.0),
+        ("flip", "orientation jumps 1", |p| {
+            p.pose.r = SO3::exp(&Vector3::new(0.0, 0.0, std::f64::consts::PI)) * p.pose.r
+        }),
+    ];
+    for (name, needle, damage) in cases {
+        let mut bad = poses.clone();
+        bad[k..].iter_mut().for_each(damage);
+        let tum = d.path().join(format!("{name}.tum"));
+        trajectory::write_tum(&tum, &trajectory::Trajectory::from_poses(bad)).unwrap();
+        let text = std::fs::read_to_string(&tum).unwrap();
+        let comments = text.lines().take_while(|l| l.starts_with('#')).count();
+        let mut cfg = SimConfig::new(OutputFormat::Stream);
+        cfg.trajectory = Some(tum.clone());
+        let e = simulate(&cfg, &out, &|_, _| {}).unwrap_err().to_string();
+        let at = format!("{name}.tum:{}: t = ", comments + k + 1);
+        assert!(e.contains(&at) && e.contains(needle), "{e}");
+    }
+}
