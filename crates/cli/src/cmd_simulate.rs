@@ -110,6 +110,12 @@ fn config(a: &SimulateArgs) -> Result<SimConfig, CliError> {
             a.max_features
         )));
     }
+    if a.max_features > MAX_FEATURES {
+        return Err(CliError::Msg(format!(
+            "--max-features {} must be at most {MAX_FEATURES}",
+            a.max_features
+        )));
+    }
     c.features.max_per_cam = a.max_features;
     if !(a.pixel_noise.is_finite() && a.pixel_noise >= 0.0) {
         return Err(CliError::Msg(format!(

@@ -51,9 +51,9 @@ fn simulate(out: &Path, extra: &[&str]) -> Output {
 fn simulate_bounds_sizes_from_input() {
     let d = tempfile::tempdir().unwrap();
     let o = simulate(&d.path().join("a"), &["--max-features", "4000000000"]);
-    assert_one_line_error(&o, &["--max-features 4000000000", "1..=10000"]);
+    assert_one_line_error(&o, &["--max-features 4000000000 must be at most 10000"]);
     let o = simulate(&d.path().join("b"), &["--max-features", "0"]);
-    assert_one_line_error(&o, &["--max-features 0"]);
+    assert_one_line_error(&o, &["--max-features must be at least 1"]);
     // a calibration resolution of 100000 x 100000 px: refused at load time, naming the file
     let Some(calib) = shared_data::path("calib/openvins_euroc_mav") else {
         return;

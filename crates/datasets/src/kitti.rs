@@ -101,6 +101,8 @@ fn pinhole(p: &[f64; 12]) -> Result<(Camera<f64>, Vector3<f64>), String> {
     Ok((cam, Vector3::new(tx, ty, tz)))
 }
 
+/// Indexes a KITTI sequence: times, calibration, the images of every frame (sizes checked on
+/// a sample in lint mode) and the ground truth beside `sequences/`.
 pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetInfo, Source)> {
     let seq = match resolve(path) {
         Ok(s) => s,
@@ -118,29 +120,87 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
         return None;
     }
     let calib_path = seq.join("calib.txt");
-    let cal = read_calib(&calib_path, sink);
+    let stereo = seq.join("image_1").is_dir();
+    let projections = read_projections(&calib_path, stereo, sink)?;
+    let ncam = projections.len();
+    let dirs: Vec<PathBuf> = (0..ncam).map(|k| seq.join(format!("image_{k}"))).collect();
+    let jobs = frame_jobs(&times_path, &times, &dirs, sink);
+    if jobs.is_empty() {
+        sink.error(DatasetError::file(&seq, "no frame has its images"));
+        return None;
+    }
+    let size = check_sizes(&jobs, lint, sink)?;
+    let rig = pinhole_rig(&projections, size, &calib_path, sink)?;
+    let ground_truth = ground_truth_of(&seq);
+    if lint && let Some(gt) = &ground_truth {
+        check_poses(gt, times.len(), sink);
+    }
+    let mut frames = Span::default();
+    jobs.iter().for_each(|j| frames.push(j.t_ns));
+    let cameras = (0..ncam)
+        .map(|k| CameraStream {
+            name: format!("image_{k}"),
+            frames,
+            image_size: Some(size),
+            observations: None,
+        })
+        .collect();
+    let info = DatasetInfo {
+        format: Format::Kitti,
+        root: seq.clone(),
+        rig: Some(rig),
+        calib_files: vec![calib_path],
+        ground_truth,
+        cameras,
+        frames,
+        imu: None,
+        topics: Vec::new(),
+    };
+    let source = Source::Images {
+        jobs: jobs.into(),
+        sizes: vec![size; ncam],
+        imu: None,
+    };
+    Some((info, source))
+}
+
+/// The projection rows of the cameras from `calib.txt`: `P0`, and `P1` when the sequence is
+/// stereo (`image_1/` exists). `None` after an error.
+fn read_projections(calib_path: &Path, stereo: bool, sink: &mut Sink) -> Option<Vec<[f64; 12]>> {
+    let cal = read_calib(calib_path, sink);
     if sink.stop() {
         return None;
     }
     let Some(p0) = cal.get("P0") else {
         sink.error(DatasetError::file(
-            &calib_path,
+            calib_path,
             "no P0 row (the left camera)",
         ));
         return None;
     };
-    let stereo = seq.join("image_1").is_dir();
-    let p1 = cal.get("P1");
-    if stereo && p1.is_none() {
-        sink.error(DatasetError::file(
-            &calib_path,
-            "image_1/ exists but there is no P1 row (the right camera)",
-        ));
-        return None;
+    if !stereo {
+        return Some(vec![*p0]);
     }
-    let ncam = if stereo { 2 } else { 1 };
-    let dirs: Vec<PathBuf> = (0..ncam).map(|k| seq.join(format!("image_{k}"))).collect();
-    // every frame listed in times.txt needs its image in every camera
+    match cal.get("P1") {
+        Some(p1) => Some(vec![*p0, *p1]),
+        None => {
+            sink.error(DatasetError::file(
+                calib_path,
+                "image_1/ exists but there is no P1 row (the right camera)",
+            ));
+            None
+        }
+    }
+}
+
+/// One job per time in `times.txt` whose image exists in every camera folder; a frame with a
+/// missing image is a fault (dropped).
+fn frame_jobs(
+    times_path: &Path,
+    times: &[(i64, usize)],
+    dirs: &[PathBuf],
+    sink: &mut Sink,
+) -> Vec<FrameJob> {
     let mut jobs = Vec::with_capacity(times.len());
     for (i, &(t, line)) in times.iter().enumerate() {
         let files: Vec<PathBuf> = dirs.iter().map(|d| d.join(format!("{i:06}.png"))).collect();
@@ -148,7 +208,7 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
             Some(missing) => sink.fault(
                 FaultKind::UnreadableImage,
                 DatasetError::line(
-                    &times_path,
+                    times_path,
                     line,
                     format!("frame {i}: image {} does not exist", missing.display()),
                 ),
@@ -156,11 +216,12 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
             None => jobs.push(FrameJob { t_ns: t, files }),
         }
     }
-    if jobs.is_empty() {
-        sink.error(DatasetError::file(&seq, "no frame has its images"));
-        return None;
-    }
-    // image size: the first image's; lint checks a sample of every camera against it
+    jobs
+}
+
+/// The image size: the first image's. The last frame's images (lint mode: 50 evenly spaced
+/// frames too) are checked against it. `None` after an error in strict mode.
+fn check_sizes(jobs: &[FrameJob], lint: bool, sink: &mut Sink) -> Option<(u32, u32)> {
     let size = match png_size(&jobs[0].files[0]) {
         Ok(s) => s,
         Err(msg) => {
@@ -192,9 +253,19 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
             return None;
         }
     }
-    // the rig: cam0 is the reference frame (no IMU)
+    Some(size)
+}
+
+/// The rig of rectified pinhole cameras from the projection rows; cam0 is the reference frame
+/// (no IMU). `None` after an error.
+fn pinhole_rig(
+    projections: &[[f64; 12]],
+    size: (u32, u32),
+    calib_path: &Path,
+    sink: &mut Sink,
+) -> Option<Rig> {
     let mut cams = Vec::new();
-    for (k, p) in std::iter::once(p0).chain(p1.filter(|_| stereo)).enumerate() {
+    for (k, p) in projections.iter().enumerate() {
         match pinhole(p) {
             Ok((camera, t_ck_c0)) => cams.push(CameraCalib {
                 label: format!("cam{k}"),
@@ -206,56 +277,27 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
                 rate_hz: None,
             }),
             Err(msg) => {
-                sink.error(DatasetError::file(&calib_path, format!("P{k}: {msg}")));
+                sink.error(DatasetError::file(calib_path, format!("P{k}: {msg}")));
                 return None;
             }
         }
     }
-    let rig = Rig {
+    Some(Rig {
         cameras: cams,
         imu: None,
         time_offset_ns: 0,
-    };
-    // ground truth: <root>/poses/NN.txt next to sequences/
-    let name = seq.file_name().map(|s| s.to_string_lossy().into_owned());
-    let ground_truth = name.and_then(|nn| {
-        let p = seq
-            .parent()?
-            .parent()?
-            .join("poses")
-            .join(format!("{nn}.txt"));
-        p.is_file().then_some(p)
-    });
-    if lint && let Some(gt) = &ground_truth {
-        check_poses(gt, times.len(), sink);
-    }
-    let mut frames = Span::default();
-    jobs.iter().for_each(|j| frames.push(j.t_ns));
-    let cameras = (0..ncam)
-        .map(|k| CameraStream {
-            name: format!("image_{k}"),
-            frames,
-            image_size: Some(size),
-            observations: None,
-        })
-        .collect();
-    let info = DatasetInfo {
-        format: Format::Kitti,
-        root: seq.clone(),
-        rig: Some(rig),
-        calib_files: vec![calib_path],
-        ground_truth,
-        cameras,
-        frames,
-        imu: None,
-        topics: Vec::new(),
-    };
-    let source = Source::Images {
-        jobs: jobs.into(),
-        sizes: vec![size; ncam],
-        imu: None,
-    };
-    Some((info, source))
+    })
+}
+
+/// The ground truth of sequence `seq` (`.../sequences/NN`): `.../poses/NN.txt`, if it exists.
+fn ground_truth_of(seq: &Path) -> Option<PathBuf> {
+    let nn = seq.file_name()?.to_string_lossy().into_owned();
+    let p = seq
+        .parent()?
+        .parent()?
+        .join("poses")
+        .join(format!("{nn}.txt"));
+    p.is_file().then_some(p)
 }
 
 /// `times.txt`: one time in seconds per line, strictly increasing → (ns, line).

@@ -312,181 +312,16 @@ pub(crate) fn scan(
     opts: &OpenOptions,
     sink: &mut Sink,
 ) -> Option<(DatasetInfo, Source)> {
-    let file = if path.is_dir() {
-        match find_mcap_in_dir(path) {
-            Some(f) => f,
-            None => {
-                sink.error(DatasetError::file(
-                    path,
-                    "no single .mcap file in this folder",
-                ));
-                return None;
-            }
-        }
-    } else {
-        path.to_path_buf()
-    };
+    let file = mcap_file(path, sink)?;
     let lint = !sink.strict;
     let (rig, calib_files, ground_truth) = sidecars(&file, opts.rig.is_some(), lint, sink);
     if sink.stop() {
         return None;
     }
-    let mut chans: BTreeMap<u16, ChannelScan> = BTreeMap::new();
-    let reader = match open_reader(&file) {
-        Ok(r) => r,
-        Err(e) => {
-            sink.error(e);
-            return None;
-        }
-    };
-    for (read, msg) in reader.enumerate() {
-        let msg = match msg {
-            Ok(m) => m,
-            Err(e) => {
-                sink.error(DatasetError::file(
-                    &file,
-                    format!("corrupt MCAP after {read} good messages: {e}"),
-                ));
-                return None;
-            }
-        };
-        let c = &msg.channel;
-        let entry = chans.entry(c.id).or_default();
-        let info = entry.info.get_or_insert_with(|| TopicInfo {
-            id: c.id,
-            topic: c.topic.clone(),
-            schema: c
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
-            schema_encoding: c
-                .schema
-                .as_ref()
-                .map(|s| s.encoding.clone())
-                .unwrap_or_default(),
-            message_encoding: c.message_encoding.clone(),
-            messages: 0,
-            kind: kind_of(c),
-        });
-        let index = info.messages;
-        info.messages += 1;
-        let kind = info.kind;
-        let stamp = match kind {
-            TopicKind::Image if lint => decode_image(&msg.data).map(|(t, img)| {
-                entry.size.get_or_insert((img.width, img.height));
-                t
-            }),
-            TopicKind::Image => cdr_decode::<RosImageHead>(&msg.data).map(|h| {
-                entry.size.get_or_insert((h.width, h.height));
-                h.header.stamp.ns()
-            }),
-            TopicKind::Imu => decode_imu(&msg.data).map(|s| s.t_ns),
-            TopicKind::Other => continue,
-        };
-        match stamp {
-            Ok(t) => entry.stamps.push(t),
-            Err(m) => sink.fault(
-                FaultKind::UndecodableMessage,
-                DatasetError::message(&file, &c.topic, index, m),
-            ),
-        }
-    }
+    let chans = index_channels(&file, lint, sink)?;
     let topics: Vec<TopicInfo> = chans.values().filter_map(|c| c.info.clone()).collect();
-    let listing = || {
-        topics
-            .iter()
-            .map(|t| format!("{} [{} / {}]", t.topic, t.schema, t.message_encoding))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let find = |topic: &str, want: TopicKind, what: &str| -> Result<u16, DatasetError> {
-        let t = topics
-            .iter()
-            .find(|t| t.topic == topic && t.kind == want)
-            .or_else(|| topics.iter().find(|t| t.topic == topic));
-        match t {
-            Some(t) if t.kind == want => Ok(t.id),
-            Some(t) => Err(DatasetError::message(
-                &file,
-                topic,
-                0,
-                format!(
-                    "not a usable {what} topic: schema '{}' ({}), message encoding '{}' \
-                     (rootvio reads {} in ros2msg / cdr)",
-                    t.schema,
-                    t.schema_encoding,
-                    t.message_encoding,
-                    if want == TopicKind::Image {
-                        IMAGE_SCHEMA
-                    } else {
-                        IMU_SCHEMA
-                    }
-                ),
-            )),
-            None => Err(DatasetError::file(
-                &file,
-                format!("no topic '{topic}'; the topics are: {}", listing()),
-            )),
-        }
-    };
-    // image topics: as asked, else every usable one, by topic name
-    let image_ids: Vec<u16> = if opts.image_topics.is_empty() {
-        let mut v: Vec<&TopicInfo> = topics
-            .iter()
-            .filter(|t| t.kind == TopicKind::Image)
-            .collect();
-        v.sort_by(|a, b| a.topic.cmp(&b.topic));
-        v.iter().map(|t| t.id).collect()
-    } else {
-        let mut v = Vec::new();
-        for t in &opts.image_topics {
-            match find(t, TopicKind::Image, "image") {
-                Ok(id) => v.push(id),
-                Err(e) => {
-                    sink.error(e);
-                    return None;
-                }
-            }
-        }
-        v
-    };
-    if image_ids.is_empty() {
-        sink.error(DatasetError::file(
-            &file,
-            format!(
-                "no usable image topic ({IMAGE_SCHEMA} with ros2msg schema and cdr encoding); the topics are: {}",
-                if topics.is_empty() { "none".to_string() } else { listing() }
-            ),
-        ));
-        return None;
-    }
-    let imu_id = match &opts.imu_topic {
-        Some(t) => match find(t, TopicKind::Imu, "IMU") {
-            Ok(id) => Some(id),
-            Err(e) => {
-                sink.error(e);
-                return None;
-            }
-        },
-        None => {
-            let v: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind == TopicKind::Imu).collect();
-            if v.len() > 1 {
-                sink.error(DatasetError::file(
-                    &file,
-                    format!(
-                        "several IMU topics ({}); choose one",
-                        v.iter()
-                            .map(|t| t.topic.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                ));
-                return None;
-            }
-            v.first().map(|t| t.id)
-        }
-    };
+    let image_ids = choose_image_topics(&file, &topics, &opts.image_topics, sink)?;
+    let imu_id = choose_imu_topic(&file, &topics, opts.imu_topic.as_deref(), sink)?;
     let topic_of = |id: u16| {
         chans
             .get(&id)
@@ -494,68 +329,8 @@ pub(crate) fn scan(
             .map(|i| i.topic.clone())
             .unwrap_or_default()
     };
-    // cameras: stamps sorted; frames = stamps present in every camera
-    let mut cameras = Vec::new();
-    let mut sizes = Vec::new();
-    let mut common: Option<Vec<i64>> = None;
-    for (k, &id) in image_ids.iter().enumerate() {
-        let c = &chans[&id];
-        let mut st = c.stamps.clone();
-        st.sort_unstable();
-        st.dedup();
-        let mut span = Span::default();
-        st.iter().for_each(|&t| span.push(t));
-        let calib_size = opts
-            .rig
-            .as_ref()
-            .or(rig.as_ref())
-            .and_then(|r| r.cameras.get(k))
-            .map(|c| (c.width, c.height));
-        if let (Some(cs), Some(s)) = (calib_size, c.size)
-            && cs != s
-        {
-            sink.error(DatasetError::message(
-                &file,
-                &topic_of(id),
-                0,
-                format!(
-                    "image is {}x{}, the calibration of cam{k} says {}x{}",
-                    s.0, s.1, cs.0, cs.1
-                ),
-            ));
-        }
-        if span.count == 0 {
-            sink.error(DatasetError::message(
-                &file,
-                &topic_of(id),
-                0,
-                format!(
-                    "none of the {} image messages decodes",
-                    c.info.as_ref().map_or(0, |i| i.messages)
-                ),
-            ));
-        }
-        let size = calib_size.or(c.size);
-        sizes.push(size.unwrap_or((0, 0)));
-        cameras.push(CameraStream {
-            name: topic_of(id),
-            frames: span,
-            image_size: size,
-            observations: None,
-        });
-        common = Some(match common {
-            None => st,
-            Some(prev) => prev
-                .into_iter()
-                .filter(|t| st.binary_search(t).is_ok())
-                .collect(),
-        });
-    }
-    let mut frames = Span::default();
-    common
-        .unwrap_or_default()
-        .iter()
-        .for_each(|&t| frames.push(t));
+    let given = opts.rig.as_ref().or(rig.as_ref());
+    let (cameras, sizes, frames) = camera_streams(&file, &chans, &image_ids, given, sink);
     let imu = imu_id.map(|id| {
         let mut st = chans[&id].stamps.clone();
         st.sort_unstable();
@@ -597,6 +372,288 @@ pub(crate) fn scan(
         topics,
     };
     Some((info, Source::Mcap(plan)))
+}
+
+/// The MCAP file of `path`: the file itself, or the only `.mcap` in the folder.
+fn mcap_file(path: &Path, sink: &mut Sink) -> Option<PathBuf> {
+    if !path.is_dir() {
+        return Some(path.to_path_buf());
+    }
+    let found = find_mcap_in_dir(path);
+    if found.is_none() {
+        sink.error(DatasetError::file(
+            path,
+            "no single .mcap file in this folder",
+        ));
+    }
+    found
+}
+
+/// One pass over the messages: per channel its description, the stamps of the image and IMU
+/// messages that decode (others are faults) and the first image size. `None` when the file
+/// is corrupt.
+fn index_channels(file: &Path, lint: bool, sink: &mut Sink) -> Option<BTreeMap<u16, ChannelScan>> {
+    let mut chans: BTreeMap<u16, ChannelScan> = BTreeMap::new();
+    let reader = match open_reader(file) {
+        Ok(r) => r,
+        Err(e) => {
+            sink.error(e);
+            return None;
+        }
+    };
+    for (read, msg) in reader.enumerate() {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                sink.error(DatasetError::file(
+                    file,
+                    format!("corrupt MCAP after {read} good messages: {e}"),
+                ));
+                return None;
+            }
+        };
+        let c = &msg.channel;
+        let entry = chans.entry(c.id).or_default();
+        let info = entry.info.get_or_insert_with(|| topic_info(c));
+        let index = info.messages;
+        info.messages += 1;
+        let stamp = match info.kind {
+            TopicKind::Image if lint => decode_image(&msg.data).map(|(t, img)| {
+                entry.size.get_or_insert((img.width, img.height));
+                t
+            }),
+            TopicKind::Image => cdr_decode::<RosImageHead>(&msg.data).map(|h| {
+                entry.size.get_or_insert((h.width, h.height));
+                h.header.stamp.ns()
+            }),
+            TopicKind::Imu => decode_imu(&msg.data).map(|s| s.t_ns),
+            TopicKind::Other => continue,
+        };
+        match stamp {
+            Ok(t) => entry.stamps.push(t),
+            Err(m) => sink.fault(
+                FaultKind::UndecodableMessage,
+                DatasetError::message(file, &c.topic, index, m),
+            ),
+        }
+    }
+    Some(chans)
+}
+
+/// The description of a channel, with no message counted yet.
+fn topic_info(c: &mcap::Channel<'_>) -> TopicInfo {
+    TopicInfo {
+        id: c.id,
+        topic: c.topic.clone(),
+        schema: c
+            .schema
+            .as_ref()
+            .map(|s| s.name.clone())
+            .unwrap_or_default(),
+        schema_encoding: c
+            .schema
+            .as_ref()
+            .map(|s| s.encoding.clone())
+            .unwrap_or_default(),
+        message_encoding: c.message_encoding.clone(),
+        messages: 0,
+        kind: kind_of(c),
+    }
+}
+
+/// The topics for an error message: `name [schema / encoding], ...`.
+fn listing(topics: &[TopicInfo]) -> String {
+    topics
+        .iter()
+        .map(|t| format!("{} [{} / {}]", t.topic, t.schema, t.message_encoding))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The channel id of a topic asked for by name, which must be of kind `want` (`what` names
+/// it in the error).
+fn find_topic(
+    file: &Path,
+    topics: &[TopicInfo],
+    topic: &str,
+    want: TopicKind,
+    what: &str,
+) -> Result<u16, DatasetError> {
+    let t = topics
+        .iter()
+        .find(|t| t.topic == topic && t.kind == want)
+        .or_else(|| topics.iter().find(|t| t.topic == topic));
+    match t {
+        Some(t) if t.kind == want => Ok(t.id),
+        Some(t) => Err(DatasetError::message(
+            file,
+            topic,
+            0,
+            format!(
+                "not a usable {what} topic: schema '{}' ({}), message encoding '{}' \
+                 (rootvio reads {} in ros2msg / cdr)",
+                t.schema,
+                t.schema_encoding,
+                t.message_encoding,
+                if want == TopicKind::Image {
+                    IMAGE_SCHEMA
+                } else {
+                    IMU_SCHEMA
+                }
+            ),
+        )),
+        None => Err(DatasetError::file(
+            file,
+            format!("no topic '{topic}'; the topics are: {}", listing(topics)),
+        )),
+    }
+}
+
+/// The image channels: the topics asked for, else every usable one by topic name. `None`
+/// after an error (a topic not found or not an image, or no image topic at all).
+fn choose_image_topics(
+    file: &Path,
+    topics: &[TopicInfo],
+    asked: &[String],
+    sink: &mut Sink,
+) -> Option<Vec<u16>> {
+    let ids: Vec<u16> = if asked.is_empty() {
+        let mut v: Vec<&TopicInfo> = topics
+            .iter()
+            .filter(|t| t.kind == TopicKind::Image)
+            .collect();
+        v.sort_by(|a, b| a.topic.cmp(&b.topic));
+        v.iter().map(|t| t.id).collect()
+    } else {
+        let mut v = Vec::new();
+        for t in asked {
+            match find_topic(file, topics, t, TopicKind::Image, "image") {
+                Ok(id) => v.push(id),
+                Err(e) => {
+                    sink.error(e);
+                    return None;
+                }
+            }
+        }
+        v
+    };
+    if ids.is_empty() {
+        sink.error(DatasetError::file(
+            file,
+            format!(
+                "no usable image topic ({IMAGE_SCHEMA} with ros2msg schema and cdr encoding); the topics are: {}",
+                if topics.is_empty() { "none".to_string() } else { listing(topics) }
+            ),
+        ));
+        return None;
+    }
+    Some(ids)
+}
+
+/// The IMU channel: the topic asked for, else the only usable one (`Some(None)` without any).
+/// `None` after an error (not found, not an IMU, several candidates).
+fn choose_imu_topic(
+    file: &Path,
+    topics: &[TopicInfo],
+    asked: Option<&str>,
+    sink: &mut Sink,
+) -> Option<Option<u16>> {
+    if let Some(t) = asked {
+        return match find_topic(file, topics, t, TopicKind::Imu, "IMU") {
+            Ok(id) => Some(Some(id)),
+            Err(e) => {
+                sink.error(e);
+                None
+            }
+        };
+    }
+    let v: Vec<&TopicInfo> = topics.iter().filter(|t| t.kind == TopicKind::Imu).collect();
+    if v.len() > 1 {
+        sink.error(DatasetError::file(
+            file,
+            format!(
+                "several IMU topics ({}); choose one",
+                v.iter()
+                    .map(|t| t.topic.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+        return None;
+    }
+    Some(v.first().map(|t| t.id))
+}
+
+/// Per image channel its stream (stamps sorted, duplicates merged) and size (the
+/// calibration's, checked against the first image's), and the synchronized frames: the
+/// stamps present in every camera.
+fn camera_streams(
+    file: &Path,
+    chans: &BTreeMap<u16, ChannelScan>,
+    image_ids: &[u16],
+    rig: Option<&calib::Rig>,
+    sink: &mut Sink,
+) -> (Vec<CameraStream>, Vec<(u32, u32)>, Span) {
+    let mut cameras = Vec::new();
+    let mut sizes = Vec::new();
+    let mut common: Option<Vec<i64>> = None;
+    for (k, &id) in image_ids.iter().enumerate() {
+        let c = &chans[&id];
+        let topic = c.info.as_ref().map(|i| i.topic.clone()).unwrap_or_default();
+        let mut st = c.stamps.clone();
+        st.sort_unstable();
+        st.dedup();
+        let mut span = Span::default();
+        st.iter().for_each(|&t| span.push(t));
+        let calib_size = rig
+            .and_then(|r| r.cameras.get(k))
+            .map(|c| (c.width, c.height));
+        if let (Some(cs), Some(s)) = (calib_size, c.size)
+            && cs != s
+        {
+            sink.error(DatasetError::message(
+                file,
+                &topic,
+                0,
+                format!(
+                    "image is {}x{}, the calibration of cam{k} says {}x{}",
+                    s.0, s.1, cs.0, cs.1
+                ),
+            ));
+        }
+        if span.count == 0 {
+            sink.error(DatasetError::message(
+                file,
+                &topic,
+                0,
+                format!(
+                    "none of the {} image messages decodes",
+                    c.info.as_ref().map_or(0, |i| i.messages)
+                ),
+            ));
+        }
+        let size = calib_size.or(c.size);
+        sizes.push(size.unwrap_or((0, 0)));
+        cameras.push(CameraStream {
+            name: topic,
+            frames: span,
+            image_size: size,
+            observations: None,
+        });
+        common = Some(match common {
+            None => st,
+            Some(prev) => prev
+                .into_iter()
+                .filter(|t| st.binary_search(t).is_ok())
+                .collect(),
+        });
+    }
+    let mut frames = Span::default();
+    common
+        .unwrap_or_default()
+        .iter()
+        .for_each(|&t| frames.push(t));
+    (cameras, sizes, frames)
 }
 
 /// Calibration file beside an MCAP recording (Kalibr camchain-imucam, as in a measurement stream).
@@ -772,13 +829,14 @@ impl Emitter {
     }
 }
 
+/// The worker thread's loop: reads the messages in file order, decodes and pairs the images,
+/// and hands everything time-ordered to the [`Emitter`].
 fn run_worker(
     plan: &McapPlan,
     faults: &Mutex<FaultLog>,
     tx: Sender<Batch>,
 ) -> Result<(), DatasetError> {
     let path = &plan.path;
-    let ncam = plan.images.len();
     let cam_of: HashMap<u16, usize> = plan
         .images
         .iter()
@@ -787,8 +845,10 @@ fn run_worker(
         .collect();
     let imu_id = plan.imu.as_ref().map(|(id, _)| *id);
     let mut counts: HashMap<u16, u64> = HashMap::new();
-    // stereo pairing: stamp → one slot per camera (at most HOLD_FRAMES stamps waiting)
-    let mut pending: BTreeMap<i64, Vec<Option<GrayImage>>> = BTreeMap::new();
+    let mut pairing = Pairing {
+        pending: BTreeMap::new(),
+        ncam: plan.images.len(),
+    };
     let mut last_imu: Option<i64> = None;
     let mut em = Emitter {
         tx,
@@ -814,86 +874,32 @@ fn run_worker(
         *counter += 1;
         let topic = &msg.channel.topic;
         let at = |m: String| DatasetError::message(path, topic, index, m);
-        if Some(id) == imu_id {
-            match decode_imu(&msg.data) {
-                Ok(s) => {
-                    if last_imu == Some(s.t_ns) {
-                        lock(faults).record(
-                            FaultKind::DuplicateImuStamp,
-                            at(format!("duplicate IMU stamp {}", s.t_ns)),
-                        );
-                        continue;
-                    }
-                    last_imu = Some(s.t_ns);
-                    let late = || {
-                        at(format!(
-                            "IMU stamp {} is older than what was already emitted",
-                            s.t_ns
-                        ))
-                    };
-                    if !em.push(Measurement::Imu(s), faults, late) {
-                        return Ok(());
-                    }
-                }
-                Err(m) => lock(faults).record(FaultKind::UndecodableMessage, at(m)),
-            }
+        let go = if Some(id) == imu_id {
+            on_imu(&msg.data, &mut last_imu, &mut em, faults, &at)
         } else if let Some(&k) = cam_of.get(&id) {
-            let (t, img) = match decode_image(&msg.data) {
-                Ok(x) => x,
-                Err(m) => {
-                    lock(faults).record(FaultKind::UndecodableMessage, at(m));
-                    continue;
+            match on_image(
+                &msg.data,
+                k,
+                plan.sizes[k],
+                &mut pairing,
+                &mut em,
+                faults,
+                &at,
+            ) {
+                Ok(go) => go,
+                Err(e) => {
+                    em.flush();
+                    return Err(e);
                 }
-            };
-            let want = plan.sizes[k];
-            let unpaired = |s: i64| {
-                lock(faults).record(
-                    FaultKind::UnpairedFrame,
-                    at(format!("frame {s} has no image in every camera")),
-                )
-            };
-            if want != (0, 0) && (img.width, img.height) != want {
-                em.flush();
-                return Err(at(format!(
-                    "image is {}x{}, expected {}x{} for camera {k}",
-                    img.width, img.height, want.0, want.1
-                )));
             }
-            let slots = pending.entry(t).or_insert_with(|| vec![None; ncam]);
-            slots[k] = Some(img);
-            if slots.iter().all(Option::is_some) {
-                let images = pending
-                    .remove(&t)
-                    .unwrap_or_default()
-                    .into_iter()
-                    .flatten()
-                    .collect();
-                // stamps older than a completed frame will not be completed any more
-                let stale: Vec<i64> = pending.range(..t).map(|(&s, _)| s).collect();
-                for s in stale {
-                    pending.remove(&s);
-                    unpaired(s);
-                }
-                let late = || {
-                    at(format!(
-                        "frame stamp {t} is older than what was already emitted"
-                    ))
-                };
-                if !em.push(
-                    Measurement::Images(ImageFrame { t_ns: t, images }),
-                    faults,
-                    late,
-                ) {
-                    return Ok(());
-                }
-            } else if pending.len() > HOLD_FRAMES
-                && let Some((s, _)) = pending.pop_first()
-            {
-                unpaired(s);
-            }
+        } else {
+            true
+        };
+        if !go {
+            return Ok(());
         }
     }
-    for (s, _) in pending {
+    for s in pairing.pending.into_keys() {
         lock(faults).record(
             FaultKind::UnpairedFrame,
             DatasetError::file(path, format!("frame {s} has no image in every camera")),
@@ -901,6 +907,116 @@ fn run_worker(
     }
     em.flush();
     Ok(())
+}
+
+/// Locates a problem in the current message (topic and index).
+type At<'a> = dyn Fn(String) -> DatasetError + 'a;
+
+/// One IMU message: decoded and queued; a duplicated stamp or an undecodable message is a
+/// fault. Returns false when the consumer is gone.
+fn on_imu(
+    data: &[u8],
+    last_imu: &mut Option<i64>,
+    em: &mut Emitter,
+    faults: &Mutex<FaultLog>,
+    at: &At<'_>,
+) -> bool {
+    let s = match decode_imu(data) {
+        Ok(s) => s,
+        Err(m) => {
+            lock(faults).record(FaultKind::UndecodableMessage, at(m));
+            return true;
+        }
+    };
+    if *last_imu == Some(s.t_ns) {
+        lock(faults).record(
+            FaultKind::DuplicateImuStamp,
+            at(format!("duplicate IMU stamp {}", s.t_ns)),
+        );
+        return true;
+    }
+    *last_imu = Some(s.t_ns);
+    let late = || {
+        at(format!(
+            "IMU stamp {} is older than what was already emitted",
+            s.t_ns
+        ))
+    };
+    em.push(Measurement::Imu(s), faults, late)
+}
+
+/// Images of the same stamp waiting for the other cameras (at most [`HOLD_FRAMES`] stamps).
+struct Pairing {
+    /// Stamp → one slot per camera.
+    pending: BTreeMap<i64, Vec<Option<GrayImage>>>,
+    ncam: usize,
+}
+
+/// One image message of camera `k`: decoded (an undecodable one is a fault; one of another
+/// size than `want`, unless `(0, 0)`, an error), paired by stamp with the other cameras, and
+/// the frame queued when complete. Stamps that can no longer be completed are faults.
+/// Returns false when the consumer is gone.
+fn on_image(
+    data: &[u8],
+    k: usize,
+    want: (u32, u32),
+    pairing: &mut Pairing,
+    em: &mut Emitter,
+    faults: &Mutex<FaultLog>,
+    at: &At<'_>,
+) -> Result<bool, DatasetError> {
+    let (t, img) = match decode_image(data) {
+        Ok(x) => x,
+        Err(m) => {
+            lock(faults).record(FaultKind::UndecodableMessage, at(m));
+            return Ok(true);
+        }
+    };
+    let unpaired = |s: i64| {
+        lock(faults).record(
+            FaultKind::UnpairedFrame,
+            at(format!("frame {s} has no image in every camera")),
+        )
+    };
+    if want != (0, 0) && (img.width, img.height) != want {
+        return Err(at(format!(
+            "image is {}x{}, expected {}x{} for camera {k}",
+            img.width, img.height, want.0, want.1
+        )));
+    }
+    let pending = &mut pairing.pending;
+    let slots = pending.entry(t).or_insert_with(|| vec![None; pairing.ncam]);
+    slots[k] = Some(img);
+    if slots.iter().all(Option::is_some) {
+        let images = pending
+            .remove(&t)
+            .unwrap_or_default()
+            .into_iter()
+            .flatten()
+            .collect();
+        // stamps older than a completed frame will not be completed any more
+        let stale: Vec<i64> = pending.range(..t).map(|(&s, _)| s).collect();
+        for s in stale {
+            pending.remove(&s);
+            unpaired(s);
+        }
+        let late = || {
+            at(format!(
+                "frame stamp {t} is older than what was already emitted"
+            ))
+        };
+        return Ok(em.push(
+            Measurement::Images(ImageFrame { t_ns: t, images }),
+            faults,
+            late,
+        ));
+    }
+    if pending.len() > HOLD_FRAMES
+        && let Some((s, _)) = pending.pop_first()
+    {
+        unpaired(s);
+    }
+    Ok(true)
 }
 
 // ---------------------------------------------------------------- writer

@@ -380,6 +380,67 @@ pub fn simulate(
     } else {
         Builtin::Room
     });
+    let (rig, imu, cam_rate) = sim_rig(cfg, builtin)?;
+    if f == OutputFormat::Stream && cfg.render {
+        return Err(SimError::Invalid(
+            "--render applies to the euroc, kitti and mcap formats; a stream holds feature tracks"
+                .into(),
+        ));
+    }
+    let (dt_imu, dt_cam) = periods(f, imu.rate_hz, cam_rate)?;
+    let (samples, t_start) = input_samples(cfg, builtin, &rig, dt_imu)?;
+    let knot = median_spacing_ns(&samples).clamp(20_000_000, 100_000_000);
+    let spline =
+        SplineSE3::fit(&samples, knot).map_err(|e| SimError::Input(format!("spline fit: {e}")))?;
+    let fit = spline.deviation(&samples);
+    let t_span = time_span(cfg, builtin, spline.t_max_ns() - t_start)?;
+    if t_span < dt_cam {
+        return Err(SimError::Input(
+            "the trajectory is shorter than one camera period".into(),
+        ));
+    }
+    let n_imu = (t_span / dt_imu) as usize + 1;
+    let n_frames = (t_span / dt_cam) as usize + 1;
+    let frame_t = |k: usize| t_start + k as i64 * dt_cam;
+    let (scene, length_m) = scene_along(cfg, builtin, &spline, t_start, t_span);
+    let mut report = SimReport {
+        duration_s: t_span as f64 * 1e-9,
+        length_m,
+        frames: n_frames,
+        fit,
+        ..SimReport::default()
+    };
+    fs::create_dir_all(out).map_err(io_err(out))?;
+    let job = Job {
+        cfg,
+        rig: &rig,
+        imu: &imu,
+        scene: &scene,
+        spline: &spline,
+        timing: Timing {
+            t_start,
+            dt_imu,
+            n_imu,
+            n_frames,
+            frame_t: &frame_t,
+        },
+        t_span,
+        out,
+    };
+    match f {
+        OutputFormat::Euroc => write_euroc(&job, progress, &mut report)?,
+        OutputFormat::Kitti => write_kitti(&job, progress, &mut report)?,
+        OutputFormat::Stream => write_stream(&job, &mut report)?,
+        OutputFormat::Mcap => write_mcap(&job, progress, &mut report)?,
+    }
+    report.bytes = dir_size(out);
+    Ok(report)
+}
+
+/// The rig simulated and its IMU, and the camera rate: the configured rig (or the EuRoC or
+/// KITTI default), explicit rates and noise overriding its own.
+fn sim_rig(cfg: &SimConfig, builtin: Builtin) -> Result<(Rig, calib::ImuCalib, f64), SimError> {
+    let f = cfg.format;
     let noise_preset = cfg.noise.unwrap_or(match f {
         OutputFormat::Euroc | OutputFormat::Mcap => NoisePreset::Euroc,
         OutputFormat::Kitti | OutputFormat::Stream => NoisePreset::Sim,
@@ -427,24 +488,36 @@ pub fn simulate(
     if f == OutputFormat::Kitti && rig.cameras.len() == 2 {
         check_rectified(&rig)?;
     }
-    if f == OutputFormat::Stream && cfg.render {
-        return Err(SimError::Invalid(
-            "--render applies to the euroc, kitti and mcap formats; a stream holds feature tracks"
-                .into(),
-        ));
-    }
-    let dt_imu = period_ns(imu.rate_hz, "IMU")?;
-    let dt_cam = period_ns(cam_rate, "camera")?;
+    Ok((rig, imu, cam_rate))
+}
+
+/// The IMU and camera periods, ns. The camera period must be a multiple of the IMU period,
+/// except for KITTI (which has no IMU file).
+fn periods(f: OutputFormat, imu_hz: f64, cam_hz: f64) -> Result<(i64, i64), SimError> {
+    let dt_imu = period_ns(imu_hz, "IMU")?;
+    let dt_cam = period_ns(cam_hz, "camera")?;
     if f != OutputFormat::Kitti && dt_cam % dt_imu != 0 {
         return Err(SimError::Invalid(format!(
             "camera period {dt_cam} ns is not a multiple of the IMU period {dt_imu} ns (choose rates such as 200/20 or 400/10 Hz)"
         )));
     }
+    Ok((dt_imu, dt_cam))
+}
 
-    // Trajectory and spline.
-    let (samples, t_start) = match &cfg.trajectory {
+/// Time-stamped poses (ns, T_w_b) the spline is fitted to.
+type Samples = Vec<(i64, SE3<f64>)>;
+
+/// The input poses (the trajectory file's, or the built-in path's) and the first IMU time on
+/// the IMU period grid.
+fn input_samples(
+    cfg: &SimConfig,
+    builtin: Builtin,
+    rig: &Rig,
+    dt_imu: i64,
+) -> Result<(Samples, i64), SimError> {
+    Ok(match &cfg.trajectory {
         Some(p) => {
-            let s = load_samples(cfg, p, &rig)?;
+            let s = load_samples(cfg, p, rig)?;
             let t0 = s[0].0.div_euclid(dt_imu) * dt_imu
                 + if s[0].0.rem_euclid(dt_imu) == 0 {
                     0
@@ -472,13 +545,13 @@ pub fn simulate(
             };
             (s, BUILTIN_T0_NS)
         }
-    };
-    let knot = median_spacing_ns(&samples).clamp(20_000_000, 100_000_000);
-    let spline =
-        SplineSE3::fit(&samples, knot).map_err(|e| SimError::Input(format!("spline fit: {e}")))?;
-    let fit = spline.deviation(&samples);
-    let t_avail = spline.t_max_ns() - t_start;
-    let t_span = match cfg.duration_s {
+    })
+}
+
+/// The simulated time span, ns: `--duration` (positive) within the `t_avail` the spline
+/// covers, else all of a trajectory file or the built-in default (60 s room, 120 s street).
+fn time_span(cfg: &SimConfig, builtin: Builtin, t_avail: i64) -> Result<i64, SimError> {
+    Ok(match cfg.duration_s {
         Some(d) if cfg.trajectory.is_some() => {
             if !(d.is_finite() && d > 0.0) {
                 return Err(SimError::Invalid(format!("duration {d} s is not positive")));
@@ -492,17 +565,19 @@ pub fn simulate(
         } else {
             120_000_000_000
         }),
-    };
-    if t_span < dt_cam {
-        return Err(SimError::Input(
-            "the trajectory is shorter than one camera period".into(),
-        ));
-    }
-    let n_imu = (t_span / dt_imu) as usize + 1;
-    let n_frames = (t_span / dt_cam) as usize + 1;
-    let frame_t = |k: usize| t_start + k as i64 * dt_cam;
+    })
+}
 
-    // Scene around the path actually simulated.
+/// The scene around the simulated part of the spline (a street when asked, or for a built-in
+/// street drive, or for a trajectory file spanning over 60 m; else a room), and the path
+/// length, m.
+fn scene_along(
+    cfg: &SimConfig,
+    builtin: Builtin,
+    spline: &SplineSE3,
+    t_start: i64,
+    t_span: i64,
+) -> (Scene, f64) {
     let path: Vec<Vector3<f64>> = (0..=(t_span / 100_000_000))
         .map(|k| spline.pose(t_start + k * 100_000_000).t)
         .collect();
@@ -529,129 +604,147 @@ pub fn simulate(
         room_around(&path, 1.3, cfg.seed)
     };
     let length_m = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    (scene, length_m)
+}
 
-    let mut report = SimReport {
-        duration_s: t_span as f64 * 1e-9,
-        length_m,
-        frames: n_frames,
-        fit,
-        ..SimReport::default()
-    };
-    fs::create_dir_all(out).map_err(io_err(out))?;
-    match f {
-        OutputFormat::Euroc => {
-            let mav = out.join("mav0");
-            write_imu_and_gt(
-                &spline, &imu, t_start, dt_imu, n_imu, cfg.seed, &mav, None, 9, 9,
-            )?;
-            report.imu_rows = n_imu;
-            write_euroc_meta(&rig, &imu, &mav)?;
-            let files: Vec<Vec<PathBuf>> = rig
-                .cameras
-                .iter()
-                .map(|c| {
-                    let dir = mav.join(&c.label);
-                    let mut w = create(&dir.join("data.csv"))?;
-                    let p = dir.join("data.csv");
-                    writeln!(w, "#timestamp [ns],filename").map_err(io_err(&p))?;
-                    let v = (0..n_frames)
-                        .map(|k| {
-                            writeln!(w, "{t},{t}.png", t = frame_t(k)).map_err(io_err(&p))?;
-                            Ok(dir.join("data").join(format!("{}.png", frame_t(k))))
-                        })
-                        .collect::<Result<Vec<_>, SimError>>()?;
-                    w.flush().map_err(io_err(&p))?;
-                    fs::create_dir_all(dir.join("data")).map_err(io_err(&dir))?;
-                    Ok(v)
+/// What every output writer needs.
+struct Job<'a> {
+    cfg: &'a SimConfig,
+    rig: &'a Rig,
+    imu: &'a calib::ImuCalib,
+    scene: &'a Scene,
+    spline: &'a SplineSE3,
+    timing: Timing<'a>,
+    /// Simulated time span, ns.
+    t_span: i64,
+    out: &'a Path,
+}
+
+/// EuRoC: IMU and ground truth csvs, sensor.yaml files, camera indices and rendered images.
+fn write_euroc(
+    job: &Job<'_>,
+    progress: Progress<'_>,
+    report: &mut SimReport,
+) -> Result<(), SimError> {
+    let Timing {
+        t_start,
+        dt_imu,
+        n_imu,
+        n_frames,
+        frame_t,
+    } = job.timing;
+    let (rig, imu) = (job.rig, job.imu);
+    let mav = job.out.join("mav0");
+    write_imu_and_gt(
+        job.spline,
+        imu,
+        t_start,
+        dt_imu,
+        n_imu,
+        job.cfg.seed,
+        &mav,
+        None,
+        9,
+        9,
+    )?;
+    report.imu_rows = n_imu;
+    write_euroc_meta(rig, imu, &mav)?;
+    let files: Vec<Vec<PathBuf>> = rig
+        .cameras
+        .iter()
+        .map(|c| {
+            let dir = mav.join(&c.label);
+            let mut w = create(&dir.join("data.csv"))?;
+            let p = dir.join("data.csv");
+            writeln!(w, "#timestamp [ns],filename").map_err(io_err(&p))?;
+            let v = (0..n_frames)
+                .map(|k| {
+                    writeln!(w, "{t},{t}.png", t = frame_t(k)).map_err(io_err(&p))?;
+                    Ok(dir.join("data").join(format!("{}.png", frame_t(k))))
                 })
-                .collect::<Result<_, SimError>>()?;
-            render_all(
-                cfg,
-                &rig,
-                &scene,
-                &spline,
-                n_frames,
-                &frame_t,
-                t_start,
-                &files,
-                progress,
-                &mut report,
-            )?;
-        }
-        OutputFormat::Kitti => {
-            let seq = out.join("sequences").join("00");
-            write_kitti_meta(&rig, &spline, &seq, &out.join("poses"), n_frames, &frame_t)?;
-            let files: Vec<Vec<PathBuf>> = (0..rig.cameras.len())
-                .map(|ci| {
-                    let dir = seq.join(format!("image_{ci}"));
-                    fs::create_dir_all(&dir).map_err(io_err(&dir))?;
-                    Ok((0..n_frames)
-                        .map(|k| dir.join(format!("{k:06}.png")))
-                        .collect())
-                })
-                .collect::<Result<_, SimError>>()?;
-            render_all(
-                cfg,
-                &rig,
-                &scene,
-                &spline,
-                n_frames,
-                &frame_t,
-                t_start,
-                &files,
-                progress,
-                &mut report,
-            )?;
-        }
-        OutputFormat::Stream => {
-            let frames: Vec<i64> = (0..n_frames).map(frame_t).collect();
-            write_imu_and_gt(
-                &spline,
-                &imu,
-                t_start,
-                dt_imu,
-                n_imu,
-                cfg.seed,
-                out,
-                Some(&frames),
-                7,
-                6,
-            )?;
-            report.imu_rows = n_imu;
-            calib::write_kalibr(
-                &rig,
-                &out.join("kalibr_imucam_chain.yaml"),
-                &out.join("kalibr_imu_chain.yaml"),
-            )
-            .map_err(|e| SimError::Output(e.to_string()))?;
-            let (lm, obs) =
-                write_features(cfg, &rig, &scene, &spline, &frames, t_start, t_span, out)?;
-            report.landmarks = lm;
-            report.observations = obs;
-        }
-        OutputFormat::Mcap => {
-            let timing = Timing {
-                t_start,
-                dt_imu,
-                n_imu,
-                n_frames,
-                frame_t: &frame_t,
-            };
-            write_mcap(
-                cfg,
-                &rig,
-                &imu,
-                &scene,
-                &spline,
-                &timing,
-                out,
-                progress,
-                &mut report,
-            )?;
-        }
-    }
-    report.bytes = dir_size(out);
-    Ok(report)
+                .collect::<Result<Vec<_>, SimError>>()?;
+            w.flush().map_err(io_err(&p))?;
+            fs::create_dir_all(dir.join("data")).map_err(io_err(&dir))?;
+            Ok(v)
+        })
+        .collect::<Result<_, SimError>>()?;
+    render_all(
+        job.cfg, rig, job.scene, job.spline, n_frames, frame_t, t_start, &files, progress, report,
+    )
+}
+
+/// KITTI: times, calib.txt, poses and rendered images.
+fn write_kitti(
+    job: &Job<'_>,
+    progress: Progress<'_>,
+    report: &mut SimReport,
+) -> Result<(), SimError> {
+    let Timing {
+        t_start,
+        n_frames,
+        frame_t,
+        ..
+    } = job.timing;
+    let rig = job.rig;
+    let seq = job.out.join("sequences").join("00");
+    write_kitti_meta(
+        rig,
+        job.spline,
+        &seq,
+        &job.out.join("poses"),
+        n_frames,
+        frame_t,
+    )?;
+    let files: Vec<Vec<PathBuf>> = (0..rig.cameras.len())
+        .map(|ci| {
+            let dir = seq.join(format!("image_{ci}"));
+            fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+            Ok((0..n_frames)
+                .map(|k| dir.join(format!("{k:06}.png")))
+                .collect())
+        })
+        .collect::<Result<_, SimError>>()?;
+    render_all(
+        job.cfg, rig, job.scene, job.spline, n_frames, frame_t, t_start, &files, progress, report,
+    )
+}
+
+/// A measurement stream: IMU and ground truth, Kalibr calibration, landmarks and feature tracks.
+fn write_stream(job: &Job<'_>, report: &mut SimReport) -> Result<(), SimError> {
+    let Timing {
+        t_start,
+        dt_imu,
+        n_imu,
+        n_frames,
+        frame_t,
+    } = job.timing;
+    let (cfg, rig, out) = (job.cfg, job.rig, job.out);
+    let frames: Vec<i64> = (0..n_frames).map(frame_t).collect();
+    write_imu_and_gt(
+        job.spline,
+        job.imu,
+        t_start,
+        dt_imu,
+        n_imu,
+        cfg.seed,
+        out,
+        Some(&frames),
+        7,
+        6,
+    )?;
+    report.imu_rows = n_imu;
+    calib::write_kalibr(
+        rig,
+        &out.join("kalibr_imucam_chain.yaml"),
+        &out.join("kalibr_imu_chain.yaml"),
+    )
+    .map_err(|e| SimError::Output(e.to_string()))?;
+    let (lm, obs) = write_features(
+        cfg, rig, job.scene, job.spline, &frames, t_start, job.t_span, out,
+    )?;
+    report.landmarks = lm;
+    report.observations = obs;
+    Ok(())
 }
 
 /// KITTI's calib.txt describes rectified cameras: cam1 = cam0 shifted along its x axis with the
@@ -924,50 +1017,18 @@ const MCAP_FRAMES_PER_THREAD: usize = 2;
 /// time order (log time = publish time = `header.stamp`; on equal stamps the IMU first, then
 /// cam0, cam1, …), its `metadata.yaml`, the Kalibr calibration and the EuRoC ground truth (every
 /// IMU row). Images are rendered a batch of frames at a time, in parallel, then written.
-#[allow(clippy::too_many_arguments)]
 fn write_mcap(
-    cfg: &SimConfig,
-    rig: &Rig,
-    imu: &calib::ImuCalib,
-    scene: &Scene,
-    spline: &SplineSE3,
-    timing: &Timing<'_>,
-    out: &Path,
+    job: &Job<'_>,
     progress: Progress<'_>,
     report: &mut SimReport,
 ) -> Result<(), SimError> {
     let t0 = std::time::Instant::now();
-    let oe = |e: datasets::DatasetError| SimError::Output(e.to_string());
-    let log_time = |t: i64| {
-        u64::try_from(t).map_err(|_| {
-            SimError::Invalid(format!(
-                "time {t} ns is before 1970: MCAP log times are unsigned (shift the trajectory's stamps)"
-            ))
-        })
-    };
+    let (cfg, rig, spline, timing, out) = (job.cfg, job.rig, job.spline, &job.timing, job.out);
     log_time(timing.t_start)?;
-    let name = out
-        .file_name()
-        .and_then(|n| n.to_str())
-        .filter(|n| !n.is_empty())
-        .unwrap_or("rosbag2");
-    let path = out.join(format!("{name}_0.mcap"));
-    let mut w = datasets::Ros2McapWriter::create(&path).map_err(oe)?;
-    let mut cams = Vec::new();
-    for (i, c) in rig.cameras.iter().enumerate() {
-        // the topics the Kalibr file names (rostopic: /camN/image_raw)
-        let id = w
-            .add_image_topic(&format!("/cam{i}/image_raw"))
-            .map_err(oe)?;
-        w.set_frame_id(id, &c.label);
-        cams.push(id);
-    }
-    let imu_ch = w.add_imu_topic("/imu0").map_err(oe)?;
-    w.set_frame_id(imu_ch, "imu0");
-
+    let (mut w, cams, imu_ch) = mcap_writer(out, rig)?;
     let mut rows = ImuGenerator::new(
         spline,
-        imu.noise,
+        job.imu.noise,
         timing.t_start,
         timing.dt_imu,
         timing.n_imu,
@@ -978,13 +1039,13 @@ fn write_mcap(
     let mut imu_until = |w: &mut datasets::Ros2McapWriter, t_max: i64| {
         while let Some(row) = rows.next_if(|r| r.sample.t_ns <= t_max) {
             let t = row.sample.t_ns;
-            w.write_imu(imu_ch, log_time(t)?, &row.sample).map_err(oe)?;
+            w.write_imu(imu_ch, log_time(t)?, &row.sample)
+                .map_err(mcap_err)?;
             gt.push(true_state(spline, &row));
         }
         Ok::<(), SimError>(())
     };
-
-    let renderer = Renderer::new(cfg, rig, scene, spline, timing.t_start);
+    let renderer = Renderer::new(cfg, rig, job.scene, spline, timing.t_start);
     let nc = rig.cameras.len();
     let total = timing.n_frames * nc;
     let batch = MCAP_FRAMES_PER_THREAD * rayon::current_num_threads().max(1);
@@ -1016,17 +1077,61 @@ fn write_mcap(
                 c.width,
                 img,
             )
-            .map_err(oe)?;
+            .map_err(mcap_err)?;
         }
     }
     imu_until(&mut w, i64::MAX)?;
     w.write_rosbag2_metadata(&out.join("metadata.yaml"))
-        .map_err(oe)?;
-    w.finish().map_err(oe)?;
+        .map_err(mcap_err)?;
+    w.finish().map_err(mcap_err)?;
     report.imu_rows = gt.len();
     report.images = total;
     report.render_s = t0.elapsed().as_secs_f64();
+    write_mcap_sidecars(rig, out, &gt)
+}
 
+fn mcap_err(e: datasets::DatasetError) -> SimError {
+    SimError::Output(e.to_string())
+}
+
+/// An MCAP log time: the stamp, which must not be negative.
+fn log_time(t: i64) -> Result<u64, SimError> {
+    u64::try_from(t).map_err(|_| {
+        SimError::Invalid(format!(
+            "time {t} ns is before 1970: MCAP log times are unsigned (shift the trajectory's stamps)"
+        ))
+    })
+}
+
+/// Creates `out/NAME_0.mcap` (NAME: the folder's name) with one image topic per camera (the
+/// topics the Kalibr file names, `/camN/image_raw`) and `/imu0`: (writer, camera channels,
+/// IMU channel).
+fn mcap_writer(
+    out: &Path,
+    rig: &Rig,
+) -> Result<(datasets::Ros2McapWriter, Vec<u16>, u16), SimError> {
+    let name = out
+        .file_name()
+        .and_then(|n| n.to_str())
+        .filter(|n| !n.is_empty())
+        .unwrap_or("rosbag2");
+    let path = out.join(format!("{name}_0.mcap"));
+    let mut w = datasets::Ros2McapWriter::create(&path).map_err(mcap_err)?;
+    let mut cams = Vec::new();
+    for (i, c) in rig.cameras.iter().enumerate() {
+        let id = w
+            .add_image_topic(&format!("/cam{i}/image_raw"))
+            .map_err(mcap_err)?;
+        w.set_frame_id(id, &c.label);
+        cams.push(id);
+    }
+    let imu_ch = w.add_imu_topic("/imu0").map_err(mcap_err)?;
+    w.set_frame_id(imu_ch, "imu0");
+    Ok((w, cams, imu_ch))
+}
+
+/// The files beside the MCAP recording: the Kalibr calibration and the EuRoC ground truth.
+fn write_mcap_sidecars(rig: &Rig, out: &Path, gt: &[NavStateRecord]) -> Result<(), SimError> {
     calib::write_kalibr(
         rig,
         &out.join(datasets::MCAP_CALIB_FILE),
@@ -1037,7 +1142,7 @@ fn write_mcap(
     if let Some(d) = gp.parent() {
         fs::create_dir_all(d).map_err(io_err(d))?;
     }
-    trajectory::write_euroc_states(&gp, &gt).map_err(|e| SimError::Output(e.to_string()))
+    trajectory::write_euroc_states(&gp, gt).map_err(|e| SimError::Output(e.to_string()))
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -659,7 +659,8 @@ fn trajectory_gaps_and_jumps_are_refused() {
     let k = poses.len() / 2;
     let out = d.path().join("out");
     // each damage applies to every pose from k on; the error names the line of pose k
-    let cases: [(&str, &str, fn(&mut trajectory::StampedPose)); 3] = [
+    type Damage = fn(&mut trajectory::StampedPose);
+    let cases: [(&str, &str, Damage); 3] = [
         ("gap", "time gap of 5.050 s", |p| p.t_ns += 5_000_000_000),
         ("jump", "position jumps", |p| p.pose.t.x += 50.0),
         ("flip", "orientation jumps 1", |p| {
