@@ -8,3 +8,4 @@ use std::path::PathBuf;
 pub fn shared_data() -> Option<PathBuf> {
     shared_data::root()
 }
+pub mod mutate;

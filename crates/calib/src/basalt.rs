@@ -154,7 +154,7 @@ fn camera(path: &Path, i: usize, c: &Intrinsics) -> Result<Camera<f64>, CalibErr
                 file: path.to_path_buf(),
                 field: format!("{field}.camera_type"),
                 line: None,
-                model: other.to_string(),
+                model: crate::one_line(other.to_string()),
             });
         }
     };
@@ -195,7 +195,7 @@ pub fn load_basalt_json(path: &Path) -> Result<Rig, CalibError> {
         msg: {
             let s = e.to_string();
             // serde_json appends " at line L column C"; we print the position ourselves.
-            s.split(" at line ").next().unwrap_or(&s).to_string()
+            crate::one_line(s.split(" at line ").next().unwrap_or(&s).to_string())
         },
     })?;
     let c = f.value0.ok_or_else(|| missing(path, "value0".into()))?;

@@ -197,9 +197,9 @@ impl Ctx<'_> {
     pub fn bad(&self, msg: impl Into<String>) -> CalibError {
         CalibError::BadField {
             file: self.file.to_path_buf(),
-            field: self.field.clone(),
+            field: one_line(self.field.clone()),
             line: self.line,
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
 }
@@ -284,7 +284,7 @@ pub(crate) fn camera_from_kalibr(
         file: ctx.file.to_path_buf(),
         field: ctx.field.clone(),
         line: ctx.line,
-        model,
+        model: one_line(model),
     };
     let cm = camera_model.trim().to_ascii_lowercase();
     let dm = distortion_model.trim().to_ascii_lowercase();
@@ -410,11 +410,41 @@ pub(crate) fn write_file(path: &Path, text: &str) -> Result<(), CalibError> {
     })
 }
 
+/// Escapes control characters (a `\r` in a key near a syntax error, a quoted "\n" in a model
+/// name) so that a message quoting file content stays one line.
+pub(crate) fn one_line(s: String) -> String {
+    if !s.chars().any(char::is_control) {
+        return s;
+    }
+    s.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
 pub(crate) fn read_file(path: &Path) -> Result<String, CalibError> {
-    std::fs::read_to_string(path).map_err(|source| CalibError::Io {
+    let bytes = std::fs::read(path).map_err(|source| CalibError::Io {
         file: path.to_path_buf(),
         action: "cannot read",
         source,
+    })?;
+    String::from_utf8(bytes).map_err(|e| {
+        // name the line and column of the first bad byte, as for a syntax error
+        let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let line_start = good.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        CalibError::Malformed {
+            file: path.to_path_buf(),
+            format: "text",
+            line: Some(good.iter().filter(|&&b| b == b'\n').count() + 1),
+            column: Some(good.len() - line_start + 1),
+            field: None,
+            msg: "invalid UTF-8".into(),
+        }
     })
 }
 

@@ -692,3 +692,67 @@ fn load_any_tells_basalt_json_by_name_or_content() {
         load_kalibr(&chain, Some(&imu)).unwrap()
     );
 }
+
+#[test]
+fn a_file_that_is_not_utf8_names_the_line_and_column_of_the_bad_byte() {
+    // found by the mutation tests: "stream did not contain valid UTF-8" named no line
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("kalibr_imucam_chain.yaml");
+    std::fs::write(&p, b"cam0:\n  camera_model: pin\xffhole\n").unwrap();
+    let e = load_kalibr(&p, None).unwrap_err().to_string();
+    assert_eq!(
+        e,
+        format!("{}:2:20: malformed text: invalid UTF-8", p.display())
+    );
+    let j = d.path().join("calib.json");
+    std::fs::write(&j, b"{\"value0\": \xc3}").unwrap();
+    let e = load_basalt_json(&j).unwrap_err().to_string();
+    assert_eq!(
+        e,
+        format!("{}:1:12: malformed text: invalid UTF-8", j.display())
+    );
+}
+
+#[test]
+fn a_control_character_near_a_syntax_error_stays_one_line_in_the_message() {
+    // found by the mutation tests: `%YAML` with a bit flipped to `%YA\rL` was quoted raw as
+    // the key near the error
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("sensor.yaml");
+    std::fs::write(&p, "%YA\rL:1.0\ncamera_model: pinhole\n").unwrap();
+    let e = load_euroc_sensor_yaml(&[&p], None).unwrap_err().to_string();
+    assert!(!e.chars().any(char::is_control), "{e:?}");
+    assert!(e.contains("sensor.yaml:2:"), "{e}");
+    let j = d.path().join("calib.json");
+    let text = std::fs::read_to_string(data_or_sim_json(d.path())).unwrap();
+    std::fs::write(&j, text.replace("\"pinhole\"", "\"pin\\nhole\"")).unwrap();
+    let e = load_basalt_json(&j).unwrap_err().to_string();
+    assert!(
+        !e.chars().any(char::is_control) && e.contains("`pin\\nhole`"),
+        "{e:?}"
+    );
+}
+
+/// A Basalt JSON with a pinhole camera, written into `dir`.
+fn data_or_sim_json(dir: &Path) -> PathBuf {
+    let cam = CameraCalib {
+        label: "cam0".into(),
+        camera: Camera::from_params(
+            CameraModelKind::PinholeRadtan,
+            &[400.0, 400.0, 320.0, 240.0, 0.0, 0.0, 0.0, 0.0],
+        )
+        .unwrap(),
+        width: 640,
+        height: 480,
+        t_i_c: SE3::identity(),
+        rate_hz: None,
+    };
+    let rig = Rig {
+        cameras: vec![cam],
+        imu: None,
+        time_offset_ns: 0,
+    };
+    let p = dir.join("written.json");
+    write_basalt_json(&rig, &p).unwrap();
+    p
+}

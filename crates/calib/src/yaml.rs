@@ -64,8 +64,8 @@ pub(crate) fn parse<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, C
             format: "YAML",
             line,
             column,
-            field: line.and_then(|l| key_near(&clean, l)),
-            msg,
+            field: line.and_then(|l| key_near(&clean, l)).map(crate::one_line),
+            msg: crate::one_line(msg),
         }
     })
 }

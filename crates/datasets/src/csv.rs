@@ -476,4 +476,26 @@ mod tests {
         );
         assert!(msgs[2].contains(":6: field 8 is not finite"), "{msgs:?}");
     }
+
+    #[test]
+    fn a_control_character_in_a_field_stays_one_line_in_the_message() {
+        // found by the mutation tests: a lone `\r` inside a field was echoed raw
+        let (_, sink, p, _d) = lint_imu(&format!(
+            "{HDR}10\r00,0,0,0,0,0,9.8\n2000,0,0,0\x01,0,0,9.8\n"
+        ));
+        let msgs: Vec<String> = sink.errors.iter().map(|e| e.to_string()).collect();
+        assert_eq!(msgs.len(), 3, "{msgs:?}"); // and "no IMU rows"
+        assert_eq!(
+            msgs[0],
+            format!(
+                "{}:2: time stamp '10\\r00' is not an integer nanosecond time stamp",
+                p.display()
+            )
+        );
+        assert!(
+            msgs[1].contains(":3: w_z '0\\u{1}' is not a number"),
+            "{msgs:?}"
+        );
+        assert!(msgs.iter().all(|m| !m.chars().any(char::is_control)));
+    }
 }

@@ -72,25 +72,42 @@ impl DatasetError {
         DatasetError::Line {
             path: path.to_path_buf(),
             line,
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
 
     pub(crate) fn file(path: &Path, msg: impl Into<String>) -> Self {
         DatasetError::File {
             path: path.to_path_buf(),
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
 
     pub(crate) fn message(path: &Path, topic: &str, index: u64, msg: impl Into<String>) -> Self {
         DatasetError::Message {
             path: path.to_path_buf(),
-            topic: topic.to_string(),
+            topic: one_line(topic.to_string()),
             index,
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
+}
+
+/// Escapes control characters (a `\r` inside a csv field, a newline in an MCAP topic name) so
+/// that a message quoting file content stays one line.
+pub(crate) fn one_line(s: String) -> String {
+    if !s.chars().any(char::is_control) {
+        return s;
+    }
+    s.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
 }
 
 /// Kinds of recoverable faults: the item is skipped, counted and the stream goes on.

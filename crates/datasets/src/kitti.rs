@@ -46,8 +46,8 @@ pub(crate) fn looks_like(path: &Path) -> bool {
     is_sequence(path) || path.join("sequences").is_dir()
 }
 
-/// The 3×4 projection matrices and `Tr` of `calib.txt`, by key.
-fn read_calib(path: &Path, sink: &mut Sink) -> BTreeMap<String, [f64; 12]> {
+/// The 3×4 projection matrices and `Tr` of `calib.txt`, by key, with their line.
+fn read_calib(path: &Path, sink: &mut Sink) -> BTreeMap<String, ([f64; 12], usize)> {
     let mut out = BTreeMap::new();
     scan_data_lines(path, sink, false, |line, sink| {
         let no = line.no;
@@ -77,7 +77,7 @@ fn read_calib(path: &Path, sink: &mut Sink) -> BTreeMap<String, [f64; 12]> {
             }
         }
         if ok {
-            out.insert(key.trim().to_string(), m);
+            out.insert(key.trim().to_string(), (m, no));
         }
     });
     out
@@ -165,8 +165,12 @@ pub(crate) fn scan(path: &Path, lint: bool, sink: &mut Sink) -> Option<(DatasetI
 }
 
 /// The projection rows of the cameras from `calib.txt`: `P0`, and `P1` when the sequence is
-/// stereo (`image_1/` exists). `None` after an error.
-fn read_projections(calib_path: &Path, stereo: bool, sink: &mut Sink) -> Option<Vec<[f64; 12]>> {
+/// stereo (`image_1/` exists), with their line numbers. `None` after an error.
+fn read_projections(
+    calib_path: &Path,
+    stereo: bool,
+    sink: &mut Sink,
+) -> Option<Vec<([f64; 12], usize)>> {
     let cal = read_calib(calib_path, sink);
     if sink.stop() {
         return None;
@@ -259,13 +263,13 @@ fn check_sizes(jobs: &[FrameJob], lint: bool, sink: &mut Sink) -> Option<(u32, u
 /// The rig of rectified pinhole cameras from the projection rows; cam0 is the reference frame
 /// (no IMU). `None` after an error.
 fn pinhole_rig(
-    projections: &[[f64; 12]],
+    projections: &[([f64; 12], usize)],
     size: (u32, u32),
     calib_path: &Path,
     sink: &mut Sink,
 ) -> Option<Rig> {
     let mut cams = Vec::new();
-    for (k, p) in projections.iter().enumerate() {
+    for (k, (p, line)) in projections.iter().enumerate() {
         match pinhole(p) {
             Ok((camera, t_ck_c0)) => cams.push(CameraCalib {
                 label: format!("cam{k}"),
@@ -277,7 +281,11 @@ fn pinhole_rig(
                 rate_hz: None,
             }),
             Err(msg) => {
-                sink.error(DatasetError::file(calib_path, format!("P{k}: {msg}")));
+                sink.error(DatasetError::line(
+                    calib_path,
+                    *line,
+                    format!("P{k}: {msg}"),
+                ));
                 return None;
             }
         }

@@ -992,3 +992,21 @@ fn detection_errors_name_the_path() {
     let e = err_of(Dataset::open(d.path()));
     assert!(e.contains("holds 2 sequences; pass one of them"), "{e}");
 }
+
+#[test]
+fn kitti_camera_error_names_the_calibration_line() {
+    // found by the mutation tests: a non-positive focal length named calib.txt but no line
+    let Some((_d, seq)) = kitti_copy(4) else {
+        return;
+    };
+    edit(&seq.join("calib.txt"), |l| {
+        let mut f: Vec<String> = l[1].split_whitespace().map(String::from).collect();
+        f[1] = "-1".into();
+        l[1] = f.join(" ");
+    });
+    let e = err_of(Dataset::open(&seq));
+    assert!(
+        e.contains("calib.txt:2: P1: focal lengths must be positive (fx -1,"),
+        "{e}"
+    );
+}

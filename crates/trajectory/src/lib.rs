@@ -222,15 +222,32 @@ impl TrajectoryError {
         Self::Parse {
             path: path.to_path_buf(),
             line,
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
     pub(crate) fn file(path: &Path, msg: impl Into<String>) -> Self {
         Self::File {
             path: path.to_path_buf(),
-            msg: msg.into(),
+            msg: one_line(msg.into()),
         }
     }
+}
+
+/// Escapes control characters (a `\r` inside a field) so that a message quoting file content
+/// stays one line.
+fn one_line(s: String) -> String {
+    if !s.chars().any(char::is_control) {
+        return s;
+    }
+    s.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
 }
 
 /// Result with [`TrajectoryError`].

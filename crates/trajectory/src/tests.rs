@@ -372,3 +372,18 @@ fn reads_shared_real_trajectories() {
     assert_eq!(gt[0].t_ns, 1_403_715_274_302_142_976);
     assert_eq!(gt[0].bias_accel.y, 0.547666);
 }
+
+#[test]
+fn a_control_character_in_a_field_stays_one_line_in_the_message() {
+    // found by the mutation tests: a lone `\r` inside a csv field was echoed raw
+    let e = err_of("1\r0,0,0,0,1,0,0,0\n", "gt.csv", read_euroc);
+    assert!(
+        e.ends_with("gt.csv:1: cannot parse time '1\\r0' (ns)"),
+        "{e}"
+    );
+    let e = err_of("10,0,0\x01,0,1,0,0,0\n", "gt.csv", read_euroc);
+    assert!(
+        e.ends_with("gt.csv:1: cannot parse '0\\u{1}' as a number (3)"),
+        "{e}"
+    );
+}
