@@ -163,6 +163,12 @@ pub struct PipelineOutput<S: Scalar> {
     pub imu_gap_frames: u64,
     /// The first few IMU gaps, one line each.
     pub imu_gap_first: Vec<String>,
+    /// Shorter IMU gaps: intervals over [`IMU_DROPOUT_PERIODS`] nominal sample periods (the
+    /// shortest interval seen) up to [`PipelineOptions::max_imu_gap_ns`], integrated across.
+    pub imu_dropouts: u64,
+    /// Frames with no feature observation in any camera (black or blank images, all features
+    /// lost), handed to the back end all the same.
+    pub no_feature_frames: u64,
     /// Wall time of the whole run, s.
     pub wall_s: f64,
     /// First and last measurement time of the stream, ns.
@@ -184,6 +190,8 @@ impl<S: Scalar> PipelineOutput<S> {
             imu_gaps: 0,
             imu_gap_frames: 0,
             imu_gap_first: Vec::new(),
+            imu_dropouts: 0,
+            no_feature_frames: 0,
             wall_s: 0.0,
             span_ns: None,
             interrupted: false,
@@ -198,6 +206,15 @@ impl<S: Scalar> PipelineOutput<S> {
     }
 }
 
+/// Frames the back end rejects in a row ([`BackendError::BadInput`]) before the pipeline resets
+/// it: a back end that refuses every frame from some point on (a factor it cannot build) starts
+/// over instead of estimating nothing to the end.
+pub const MAX_REJECTED_IN_A_ROW: u64 = 20;
+
+/// An IMU interval longer than this many nominal sample periods is a dropout
+/// ([`PipelineOutput::imu_dropouts`]).
+pub const IMU_DROPOUT_PERIODS: i64 = 10;
+
 /// Rejections kept in full in [`PipelineOutput::bad_input_first`].
 pub const BAD_INPUT_KEEP: usize = 20;
 
@@ -208,6 +225,10 @@ struct Feeder<'a, S: Scalar, B: Backend<S> + ?Sized> {
     pending: VecDeque<FeatureFrame>,
     /// Time of the last IMU sample seen, ns.
     last_imu: Option<i64>,
+    /// The shortest positive IMU interval seen, ns (the nominal sample period).
+    imu_period: Option<i64>,
+    /// Frames rejected in a row.
+    rejected_in_a_row: u64,
     out: PipelineOutput<S>,
     progress: &'a mut dyn FnMut(Progress),
 }
@@ -244,6 +265,8 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
                     && s.t_ns - prev > self.opts.max_imu_gap_ns
                 {
                     self.imu_gap(prev, Some(s.t_ns));
+                } else if let Some(prev) = self.last_imu {
+                    self.imu_interval(s.t_ns - prev);
                 }
                 self.last_imu = Some(self.last_imu.map_or(s.t_ns, |p| p.max(s.t_ns)));
                 match self.backend.add_imu(&s) {
@@ -301,6 +324,20 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
         }
     }
 
+    /// Counts an IMU interval `dt` (ns, within the gap limit) as a dropout when it is over
+    /// [`IMU_DROPOUT_PERIODS`] nominal periods.
+    fn imu_interval(&mut self, dt: i64) {
+        if dt <= 0 {
+            return;
+        }
+        let period = *self.imu_period.get_or_insert(dt);
+        if dt > period.saturating_mul(IMU_DROPOUT_PERIODS) {
+            self.out.imu_dropouts += 1;
+        } else if dt < period {
+            self.imu_period = Some(dt);
+        }
+    }
+
     /// Hands every pending frame whose IMU time is at or before `t_imu` to the back end.
     fn release(&mut self, t_imu: i64) -> Result<(), PipelineError> {
         while let Some(f) = self.pending.front() {
@@ -314,16 +351,29 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
     }
 
     fn frame(&mut self, f: &FeatureFrame) -> Result<(), PipelineError> {
+        if f.cams.iter().all(Vec::is_empty) {
+            self.out.no_feature_frames += 1;
+        }
         let t0 = Instant::now();
         let r = self.backend.add_frame(f);
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         self.out.frames += 1;
         match r {
             Ok(e) => {
+                self.rejected_in_a_row = 0;
                 self.out.frame_ms.push(ms);
                 self.out.estimates.extend(e);
             }
             Err(BackendError::BadInput(msg)) => {
+                self.rejected_in_a_row += 1;
+                if self.rejected_in_a_row == MAX_REJECTED_IN_A_ROW {
+                    self.rejected_in_a_row = 0;
+                    self.backend.reset(&format!(
+                        "{MAX_REJECTED_IN_A_ROW} frames rejected in a row, the last at t = {} ns: \
+                         {msg}",
+                        f.t_ns
+                    ));
+                }
                 self.reject(format!("frame at t = {} ns: {msg}", f.t_ns))
             }
             Err(e) => {
@@ -422,6 +472,8 @@ where
         opts: *opts,
         pending: VecDeque::new(),
         last_imu: None,
+        imu_period: None,
+        rejected_in_a_row: 0,
         out: PipelineOutput::new(),
         progress,
     };
@@ -540,6 +592,8 @@ mod tests {
         log: Vec<String>,
         diag: Diagnostics,
         bad_at: Option<i64>,
+        /// Every frame from this time on is rejected, until a reset.
+        bad_from: Option<i64>,
         fatal_at: Option<i64>,
     }
 
@@ -550,6 +604,7 @@ mod tests {
                 log: Vec::new(),
                 diag: Diagnostics::default(),
                 bad_at: None,
+                bad_from: None,
                 fatal_at: None,
             }
         }
@@ -570,7 +625,7 @@ mod tests {
         fn add_frame(&mut self, f: &FeatureFrame) -> Result<Option<Estimate<f64>>, BackendError> {
             self.log
                 .push(format!("frame {} (imu {:?})", f.t_ns, self.last_imu));
-            if self.bad_at == Some(f.t_ns) {
+            if self.bad_at == Some(f.t_ns) || self.bad_from.is_some_and(|t| f.t_ns >= t) {
                 return Err(BackendError::BadInput("bad".into()));
             }
             if self.fatal_at == Some(f.t_ns) {
@@ -587,6 +642,7 @@ mod tests {
         }
         fn reset(&mut self, why: &str) {
             self.last_imu = None;
+            self.bad_from = None;
             self.log.push(format!("reset: {why}"));
         }
         fn diagnostics(&self) -> &Diagnostics {
@@ -642,6 +698,40 @@ mod tests {
         stop: None,
         max_imu_gap_ns: DEFAULT_MAX_IMU_GAP_NS,
     };
+
+    #[test]
+    fn rejections_in_a_row_reset_and_dropouts_and_empty_frames_are_counted() {
+        // IMU every 10 ns with one 150 ns hole (a dropout), a frame after every sample; the
+        // frame at 105 has no feature
+        let mut v = Vec::new();
+        for k in 0..60 {
+            let t = 10 * k;
+            if (110..250).contains(&t) {
+                continue;
+            }
+            v.push(imu(t));
+            v.push(if t == 100 {
+                Measurement::Features(FeatureFrame {
+                    t_ns: 105,
+                    cams: vec![Vec::new()],
+                })
+            } else {
+                frame(t)
+            });
+        }
+        let mut b = Fake::new();
+        b.bad_from = Some(300);
+        let out = run_pipeline(&mut b, ok(v), &SINGLE, &mut |_| {}).unwrap();
+        assert_eq!((out.imu_dropouts, out.no_feature_frames), (1, 1));
+        // frames 300..490 rejected: the 20th in a row resets the back end, the rest go on
+        assert_eq!(out.bad_input, MAX_REJECTED_IN_A_ROW);
+        let reset = b
+            .log
+            .iter()
+            .position(|l| l.starts_with("reset: 20 frames rejected"));
+        assert!(reset.is_some(), "{:?}", b.log);
+        assert!(out.estimates.iter().any(|e| e.t_ns == 500));
+    }
 
     #[test]
     fn an_imu_gap_drops_its_frames_and_resets_the_back_end() {

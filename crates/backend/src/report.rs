@@ -472,6 +472,8 @@ mod tests {
             imu_gaps: 0,
             imu_gap_frames: 0,
             imu_gap_first: Vec::new(),
+            imu_dropouts: 0,
+            no_feature_frames: 0,
             wall_s: 0.5,
             span_ns: Some((0, 1_450_000_000)),
             interrupted: false,

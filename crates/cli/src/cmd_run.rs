@@ -229,7 +229,16 @@ struct Tracker {
     stage_us: [u64; 4],
     /// `--mcap-out`: every image and the features tracked in it go there.
     mcap: Option<mcap_out::Shared>,
+    /// Time of the last frame tracked, ns.
+    last_t: Option<i64>,
+    /// Times the tracks were ended for a gap of more than [`TRACK_GAP_NS`] between frames.
+    gap_resets: u64,
 }
+
+/// Tracks are not continued across a longer time without images, ns (dropped or frozen frames):
+/// the motion since the last image is beyond what optical flow follows, and a wrong match is
+/// worse than a new feature.
+const TRACK_GAP_NS: i64 = 500_000_000;
 
 impl Tracker {
     fn new(fe: frontend::FrontEnd) -> Self {
@@ -243,6 +252,8 @@ impl Tracker {
             epipolar_rejected: 0,
             stage_us: [0; 4],
             mcap: None,
+            last_t: None,
+            gap_resets: 0,
         }
     }
 
@@ -258,6 +269,7 @@ impl Tracker {
             "detected_mean": m(self.detected),
             "secondary_obs_mean": m(self.secondary),
             "epipolar_rejected_mean": m(self.epipolar_rejected),
+            "track_gap_resets": self.gap_resets,
             "stage_ms_mean": {
                 "pyramids": ms(0),
                 "tracking": ms(1),
@@ -273,6 +285,14 @@ impl FrontStage for Tracker {
         &mut self,
         frame: &measurement::ImageFrame,
     ) -> Result<measurement::FeatureFrame, String> {
+        if self
+            .last_t
+            .is_some_and(|t| frame.t_ns.saturating_sub(t) > TRACK_GAP_NS)
+        {
+            self.fe.reset();
+            self.gap_resets += 1;
+        }
+        self.last_t = Some(frame.t_ns);
         let out = self.fe.process(frame).map_err(|e| e.to_string())?;
         let s = self.fe.stats();
         self.frames += 1;
@@ -509,6 +529,13 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     if out.imu_gaps > 0 {
         faults.insert("imu_gap".into(), out.imu_gaps);
     }
+    // shorter IMU gaps (integrated across) and frames without any feature
+    if out.imu_dropouts > 0 {
+        faults.insert("imu_dropout".into(), out.imu_dropouts);
+    }
+    if out.no_feature_frames > 0 {
+        faults.insert("no_features".into(), out.no_feature_frames);
+    }
     if !a.quiet {
         let opened = ds
             .faults()
@@ -516,7 +543,13 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             .iter()
             .map(|f| format!("{}: {}", f.kind, f.error));
         let gaps = out.imu_gap_first.iter().cloned();
-        for w in opened.chain(stream.warnings()).chain(gaps).take(5) {
+        let rejected = out.bad_input_first.iter().map(|w| format!("rejected: {w}"));
+        for w in opened
+            .chain(stream.warnings())
+            .chain(gaps)
+            .chain(rejected)
+            .take(5)
+        {
             eprintln!("rootvio: warning: {w}");
         }
     }

@@ -104,11 +104,8 @@ fn config(a: &SimulateArgs) -> Result<SimConfig, CliError> {
         c.rig = Some(calib::load_any(p, a.calib_imu.as_deref()).map_err(CliError::msg)?);
     }
     c.mono = a.mono;
-    if !(1..=MAX_FEATURES).contains(&a.max_features) {
-        return Err(CliError::Msg(format!(
-            "--max-features {} must be in 1..={MAX_FEATURES}",
-            a.max_features
-        )));
+    if a.max_features == 0 {
+        return Err(CliError::Msg("--max-features must be at least 1".into()));
     }
     if a.max_features > MAX_FEATURES {
         return Err(CliError::Msg(format!(

@@ -6,6 +6,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 
 pub mod cmd_batch;
+pub mod cmd_corrupt;
 pub mod cmd_eval;
 pub mod cmd_info;
 pub mod cmd_run;
@@ -35,6 +36,9 @@ pub enum Command {
     /// Run a batch (sequences × back ends × precisions × options × seeds) into one table,
     /// locally in parallel or as a Slurm job array.
     Batch(cmd_batch::BatchArgs),
+    /// Copy a simulated dataset and inject one fault (tests of fault handling).
+    #[command(hide = true)]
+    Corrupt(cmd_corrupt::CorruptArgs),
 }
 
 /// `--format auto|NAME` and the like: `None` for `auto`, else the library type's own
@@ -84,6 +88,7 @@ pub fn main_entry<I: IntoIterator<Item = OsString>>(args: I) -> ExitCode {
         Command::Eval(a) => cmd_eval::execute(a),
         Command::Info(a) => cmd_info::execute(a),
         Command::Batch(a) => cmd_batch::execute(a),
+        Command::Corrupt(a) => cmd_corrupt::execute(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

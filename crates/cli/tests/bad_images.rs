@@ -232,14 +232,35 @@ fn euroc_faults_stop_with_one_line_or_are_counted() {
     run_err(&d, &["--backend", "filter"], &["noimu", "no IMU"]);
     run_ok(&d, &["--vo"], &[]);
 
-    // images out of order: a clear error naming the csv and line
+    // one image stamped out of order (a clock step back): its row dropped and counted, with
+    // what follows from it (a gap in cam0's stamps, the cam1 frame without partner); the run
+    // goes on (issue 16: an isolated backward jump is recoverable)
     let d = copy(&base, root, "order");
     let csv = d.join("mav0/cam0/data.csv");
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines: Vec<&str> = text.lines().collect();
     lines.swap(10, 11);
     std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
-    run_err(&d, &[], &["cam0/data.csv:12", "not sorted"]);
+    run_ok(
+        &d,
+        &[],
+        &[
+            ("time_backwards", 1),
+            ("frame_gap", 1),
+            ("unpaired_frame", 1),
+        ],
+    );
+    // out of order in many places (more than a few clock jumps): still a clear error naming
+    // the csv and line
+    for k in [20, 30, 40] {
+        lines.swap(k, k + 1);
+    }
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+    run_err(
+        &d,
+        &[],
+        &["cam0/data.csv:12", "not sorted", "4 backward jumps"],
+    );
 
     // an IMU gap of 1.2 s: counted, the frames inside it dropped, the back end starts over
     let d = copy(&base, root, "gap");

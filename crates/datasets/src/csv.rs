@@ -14,26 +14,111 @@ use std::path::{Path, PathBuf};
 pub(crate) enum ImuItem {
     /// A good sample.
     Sample(ImuSample),
-    /// A row with the same stamp as the previous one: dropped, with its location.
-    Duplicate(DatasetError),
+    /// A row dropped as a recoverable fault (same stamp as the previous one, stamped before
+    /// the last accepted one, a NaN value), with its location.
+    Dropped(FaultKind, DatasetError),
+}
+
+/// Backward jumps (separate runs of rows older than the last accepted one) a file may hold and
+/// still be read, dropping those rows: a clock jump or two is a fault, a shuffled file is an
+/// error.
+pub(crate) const MAX_BACKWARD_JUMPS: usize = 3;
+
+/// The time order of a csv: the last accepted stamp and the backward jumps met.
+#[derive(Debug, Default)]
+pub(crate) struct Order {
+    /// Stamp and line of the last accepted row.
+    pub last: Option<(i64, usize)>,
+    jumps: usize,
+    in_jump: bool,
+    accepted: usize,
+    dropped: usize,
+    /// Line and message of the first backward row.
+    first: Option<(usize, String)>,
+    /// When set, every accepted `(stamp, line)` is kept here (whole-file scans, for
+    /// [`frame_gaps`]).
+    pub accepted_rows: Option<Vec<(i64, usize)>>,
+}
+
+/// Where a stamp stands against the last accepted one.
+pub(crate) enum Step {
+    /// Later: accepted.
+    Next,
+    /// Equal, to the stamp of this line.
+    Same(usize),
+    /// Earlier than this stamp, of this line.
+    Back(i64, usize),
+}
+
+impl Order {
+    /// Checks stamp `t` of line `no`; only a later stamp becomes the new reference.
+    pub fn check(&mut self, t: i64, no: usize) -> Step {
+        match self.last {
+            Some((tp, lp)) if t == tp => {
+                self.in_jump = false;
+                Step::Same(lp)
+            }
+            Some((tp, lp)) if t < tp => {
+                if !self.in_jump {
+                    self.jumps += 1;
+                    self.in_jump = true;
+                }
+                self.dropped += 1;
+                if self.first.is_none() {
+                    self.first = Some((no, format!("{t} after {tp} (line {lp})")));
+                }
+                Step::Back(tp, lp)
+            }
+            _ => {
+                self.in_jump = false;
+                self.accepted += 1;
+                self.last = Some((t, no));
+                if let Some(v) = &mut self.accepted_rows {
+                    v.push((t, no));
+                }
+                Step::Next
+            }
+        }
+    }
+
+    /// The error when the file is unsorted beyond clock jumps: more than
+    /// [`MAX_BACKWARD_JUMPS`] backward jumps, or more rows dropped than kept.
+    pub fn unsorted(&self, path: &Path, what: &str) -> Option<DatasetError> {
+        let (no, first) = self.first.as_ref()?;
+        (self.jumps > MAX_BACKWARD_JUMPS || self.dropped > self.accepted).then(|| {
+            DatasetError::line(
+                path,
+                *no,
+                format!(
+                    "{what} time stamps not sorted: {first}; {} backward jumps dropping {} of {} \
+                     rows (up to {MAX_BACKWARD_JUMPS} jumps dropping at most half the rows are \
+                     read as clock jumps)",
+                    self.jumps,
+                    self.dropped,
+                    self.dropped + self.accepted
+                ),
+            )
+        })
+    }
 }
 
 /// Streams an EuRoC `imu0/data.csv`: `timestamp [ns], w_x, w_y, w_z, a_x, a_y, a_z`.
 pub(crate) struct ImuCsv {
     lines: Lines,
-    last: Option<(i64, usize)>,
+    pub order: Order,
 }
 
 impl ImuCsv {
     pub fn open(path: &Path) -> Result<Self, DatasetError> {
         Ok(ImuCsv {
             lines: Lines::open(path)?,
-            last: None,
+            order: Order::default(),
         })
     }
 
-    /// The next row; errors name the file and line. After an unsorted row the reader goes on
-    /// (lint mode collects every problem), keeping the largest stamp seen as reference.
+    /// The next row; errors name the file and line. Rows with a non-finite value, a repeated
+    /// stamp or a stamp before the last accepted one are dropped as faults (see
+    /// [`Order::unsorted`] for when the order is an error; the whole-file scan decides).
     pub fn next_item(&mut self) -> Option<Result<ImuItem, DatasetError>> {
         loop {
             let line = match self.lines.next_line()? {
@@ -50,41 +135,100 @@ impl ImuCsv {
                 Ok(s) => s,
                 Err(msg) => return Some(Err(DatasetError::line(path, no, msg))),
             };
-            if let Some((t_prev, l_prev)) = self.last {
+            let values = s.gyro.iter().chain(s.accel.iter());
+            if let Some(k) = values.clone().position(|v| !v.is_finite()) {
+                const NAMES: [&str; 6] = ["w_x", "w_y", "w_z", "a_x", "a_y", "a_z"];
+                let bad = values.clone().nth(k).copied().unwrap_or(f64::NAN);
+                let e = DatasetError::line(
+                    path,
+                    no,
+                    format!(
+                        "{} is not finite ({bad}) at IMU time stamp {}: row dropped",
+                        NAMES[k], s.t_ns
+                    ),
+                );
+                return Some(Ok(ImuItem::Dropped(FaultKind::ImuNonfinite, e)));
+            }
+            let step = self.order.check(s.t_ns, no);
+            if let Step::Same(lp) = step {
                 let hint = seconds_hint(s.t_ns);
-                if s.t_ns == t_prev && !hint.is_empty() {
+                if !hint.is_empty() {
                     // stamps in seconds collide by the hundred: an error, not dropped rows
                     return Some(Err(DatasetError::line(
                         path,
                         no,
-                        format!(
-                            "duplicate IMU time stamp {} (as line {l_prev}){hint}",
-                            s.t_ns
-                        ),
-                    )));
-                }
-                if s.t_ns == t_prev {
-                    return Some(Ok(ImuItem::Duplicate(DatasetError::line(
-                        path,
-                        no,
-                        format!("duplicate IMU time stamp {} (as line {l_prev})", s.t_ns),
-                    ))));
-                }
-                if s.t_ns < t_prev {
-                    return Some(Err(DatasetError::line(
-                        path,
-                        no,
-                        format!(
-                            "IMU time stamps not sorted: {} after {t_prev} (line {l_prev}){hint}",
-                            s.t_ns
-                        ),
+                        format!("duplicate IMU time stamp {} (as line {lp}){hint}", s.t_ns),
                     )));
                 }
             }
-            self.last = Some((s.t_ns, no));
-            return Some(Ok(ImuItem::Sample(s)));
+            return Some(Ok(match step {
+                Step::Next => ImuItem::Sample(s),
+                Step::Same(lp) => ImuItem::Dropped(
+                    FaultKind::DuplicateImuStamp,
+                    DatasetError::line(
+                        path,
+                        no,
+                        format!("duplicate IMU time stamp {} (as line {lp})", s.t_ns),
+                    ),
+                ),
+                Step::Back(tp, lp) => ImuItem::Dropped(
+                    FaultKind::TimeBackwards,
+                    DatasetError::line(
+                        path,
+                        no,
+                        format!(
+                            "IMU time stamp {} before {tp} (line {lp}): row dropped",
+                            s.t_ns
+                        ),
+                    ),
+                ),
+            }));
         }
     }
+}
+
+/// Gaps in a camera's frame stamps (`(stamp, line)`, in order): an interval longer than 1.5
+/// median intervals is a [`FaultKind::FrameGap`] for every frame missing in it.
+pub(crate) fn frame_gaps(path: &Path, frames: &[(i64, usize)], sink: &mut Sink) {
+    if frames.len() < 3 {
+        return;
+    }
+    let mut d: Vec<i64> = frames.windows(2).map(|w| w[1].0 - w[0].0).collect();
+    d.sort_unstable();
+    let med = d[d.len() / 2];
+    if med <= 0 {
+        return;
+    }
+    for w in frames.windows(2) {
+        let dt = w[1].0 - w[0].0;
+        if dt.saturating_mul(2) > med.saturating_mul(3) {
+            let missing = ((dt as f64 / med as f64).round() as u64)
+                .saturating_sub(1)
+                .max(1);
+            for _ in 0..missing {
+                sink.fault(
+                    FaultKind::FrameGap,
+                    DatasetError::line(
+                        path,
+                        w[1].1,
+                        format!(
+                            "{missing} frame(s) missing before this one: {:.3} s after the \
+                             previous frame, {:.3} s is usual",
+                            dt as f64 * 1e-9,
+                            med as f64 * 1e-9
+                        ),
+                    ),
+                );
+            }
+        }
+    }
+}
+
+/// A number as written, NaN and infinities included (the IMU reader drops those rows).
+fn parse_any_f64(field: &str, what: &str) -> Result<f64, String> {
+    let f = field.trim();
+    f.parse::<f64>()
+        .map_err(|_| format!("{what} '{f}' is not a number"))
 }
 
 fn parse_imu(line: &Line<'_>) -> Result<ImuSample, String> {
@@ -93,7 +237,7 @@ fn parse_imu(line: &Line<'_>) -> Result<ImuSample, String> {
     const NAMES: [&str; 6] = ["w_x", "w_y", "w_z", "a_x", "a_y", "a_z"];
     let mut v = [0.0; 6];
     for k in 0..6 {
-        v[k] = parse_f64(f[k + 1], NAMES[k])?;
+        v[k] = parse_any_f64(f[k + 1], NAMES[k])?;
     }
     Ok(ImuSample {
         t_ns,
@@ -147,7 +291,9 @@ pub(crate) fn scan_imu(path: &Path, sink: &mut Sink) -> Option<Span> {
     while let Some(item) = r.next_item() {
         match item {
             Ok(ImuItem::Sample(s)) => span.push(s.t_ns),
-            Ok(ImuItem::Duplicate(e)) => sink.fault(FaultKind::DuplicateImuStamp, e),
+            // the stream meets these rows again and counts them there
+            Ok(ImuItem::Dropped(kind, e)) if !sink.strict => sink.fault(kind, e),
+            Ok(ImuItem::Dropped(..)) => {}
             Err(e) => {
                 sink.error(e);
                 if sink.stop() {
@@ -155,6 +301,10 @@ pub(crate) fn scan_imu(path: &Path, sink: &mut Sink) -> Option<Span> {
                 }
             }
         }
+    }
+    if let Some(e) = r.order.unsorted(path, "IMU") {
+        sink.error(e);
+        return None;
     }
     if span.count == 0 {
         sink.error(DatasetError::file(path, "no IMU rows"));
@@ -172,9 +322,13 @@ pub(crate) struct CamRow {
 }
 
 /// Reads `camN/data.csv` (`timestamp [ns],filename`), image paths relative to `image_dir`.
-/// Unsorted and duplicate stamps are errors: they would make frame order ambiguous.
+/// A repeated stamp ([`FaultKind::DuplicateFrame`]) and a stamp before the last accepted one
+/// ([`FaultKind::TimeBackwards`], a clock jump) drop their row; a file unsorted beyond clock
+/// jumps ([`Order::unsorted`]) is an error. Gaps in the stamps are counted
+/// ([`frame_gaps`]).
 pub(crate) fn scan_cam_index(path: &Path, image_dir: &Path, sink: &mut Sink) -> Vec<CamRow> {
     let mut rows: Vec<CamRow> = Vec::new();
+    let mut order = Order::default();
     let end = scan_data_lines(path, sink, true, |line, sink| {
         let no = line.no;
         let parsed = split_fields::<2>(line)
@@ -184,49 +338,54 @@ pub(crate) fn scan_cam_index(path: &Path, image_dir: &Path, sink: &mut Sink) -> 
                 let _ = t;
                 sink.error(DatasetError::line(path, no, "empty image file name"));
             }
-            Ok((t, name)) => {
-                if let Some(prev) = rows.last() {
-                    if t == prev.t_ns {
-                        sink.error(DatasetError::line(
-                            path,
-                            no,
-                            format!(
-                                "duplicate frame time stamp {t} (as line {}){}",
-                                prev.line,
-                                seconds_hint(t)
-                            ),
-                        ));
-                        return;
-                    }
-                    if t < prev.t_ns {
-                        sink.error(DatasetError::line(
-                            path,
-                            no,
-                            format!(
-                                "frame time stamps not sorted: {t} after {} (line {}){}",
-                                prev.t_ns,
-                                prev.line,
-                                seconds_hint(t)
-                            ),
-                        ));
-                        return;
-                    }
-                }
-                rows.push(CamRow {
+            Ok((t, name)) => match order.check(t, no) {
+                Step::Next => rows.push(CamRow {
                     t_ns: t,
                     file: image_dir.join(name),
                     line: no,
-                });
-            }
+                }),
+                Step::Same(lp) if !seconds_hint(t).is_empty() => sink.error(DatasetError::line(
+                    path,
+                    no,
+                    format!(
+                        "duplicate frame time stamp {t} (as line {lp}){}",
+                        seconds_hint(t)
+                    ),
+                )),
+                Step::Same(lp) => sink.fault(
+                    FaultKind::DuplicateFrame,
+                    DatasetError::line(
+                        path,
+                        no,
+                        format!("duplicate frame time stamp {t} (as line {lp}): row dropped"),
+                    ),
+                ),
+                Step::Back(tp, lp) => sink.fault(
+                    FaultKind::TimeBackwards,
+                    DatasetError::line(
+                        path,
+                        no,
+                        format!("frame time stamp {t} before {tp} (line {lp}): row dropped"),
+                    ),
+                ),
+            },
             Err(msg) => sink.error(DatasetError::line(path, no, msg)),
         }
     });
     if matches!(end, ScanEnd::Unopened | ScanEnd::Stopped) {
         return Vec::new();
     }
+    if let Some(e) = order.unsorted(path, "frame") {
+        sink.error(e);
+        if sink.strict {
+            return Vec::new();
+        }
+    }
     if rows.is_empty() && sink.errors.is_empty() {
         sink.error(DatasetError::file(path, "no frames listed"));
     }
+    let stamps: Vec<(i64, usize)> = rows.iter().map(|r| (r.t_ns, r.line)).collect();
+    frame_gaps(path, &stamps, sink);
     rows
 }
 
@@ -348,47 +507,69 @@ mod tests {
         let (s, sink, p, _d) = lint_imu(&text);
         let msgs: Vec<String> = sink.errors.iter().map(|e| e.to_string()).collect();
         let at = |l: usize| format!("{}:{l}: ", p.display());
-        assert_eq!(msgs.len(), 6, "{msgs:#?}");
+        assert_eq!(msgs.len(), 3, "{msgs:#?}");
         assert!(
-            msgs[0].starts_with(&at(3)) && msgs[0].contains("w_x is not finite"),
+            msgs[0].starts_with(&at(5)) && msgs[0].contains("w_z 'x' is not a number"),
             "{}",
             msgs[0]
         );
         assert!(
-            msgs[1].starts_with(&at(4)) && msgs[1].contains("w_y is not finite"),
+            msgs[1].starts_with(&at(9)) && msgs[1].contains("expected 7 fields, found 3"),
             "{}",
             msgs[1]
         );
         assert!(
-            msgs[2].starts_with(&at(5)) && msgs[2].contains("w_z 'x' is not a number"),
+            msgs[2].starts_with(&at(10)) && msgs[2].contains("truncated line: 4 of 7"),
             "{}",
             msgs[2]
         );
+        // recoverable, counted, the row dropped: NaN and infinite values, the duplicate
+        // stamp, the stamp before the last accepted one (a clock jump back)
+        let f = &sink.faults;
+        assert_eq!(f.count(FaultKind::ImuNonfinite), 2);
+        assert_eq!(f.count(FaultKind::DuplicateImuStamp), 1);
+        assert_eq!(f.count(FaultKind::TimeBackwards), 1);
+        let first: Vec<String> = f.first().iter().map(|x| x.error.to_string()).collect();
         assert!(
-            msgs[3].starts_with(&at(8))
-                && msgs[3].contains("not sorted: 1000000004500 after 1000000005000"),
-            "{}",
-            msgs[3]
+            first[0].starts_with(&at(3)) && first[0].contains("w_x is not finite (NaN)"),
+            "{first:?}"
+        );
+        assert!(first[1].starts_with(&at(4)) && first[1].contains("w_y is not finite (inf)"));
+        assert!(
+            first[2].starts_with(&at(7))
+                && first[2].contains("duplicate IMU time stamp 1000000005000 (as line 6)"),
+            "{first:?}"
         );
         assert!(
-            msgs[4].starts_with(&at(9)) && msgs[4].contains("expected 7 fields, found 3"),
-            "{}",
-            msgs[4]
+            first[3].starts_with(&at(8))
+                && first[3].contains("1000000004500 before 1000000005000 (line 6)"),
+            "{first:?}"
         );
+        assert_eq!(s.unwrap().count, 2); // rows at …1000 and …5000
+    }
+
+    #[test]
+    fn imu_unsorted_beyond_clock_jumps_is_an_error() {
+        // four separate backward jumps: more than MAX_BACKWARD_JUMPS
+        let rows: String = [10, 20, 15, 30, 25, 40, 35, 50, 45, 60]
+            .iter()
+            .map(|t| format!("{t},0,0,0,0,0,9.8\n"))
+            .collect();
+        let (s, sink, p, _d) = lint_imu(&format!("{HDR}{rows}"));
+        assert!(s.is_none());
+        let e = sink.errors[0].to_string();
         assert!(
-            msgs[5].starts_with(&at(10)) && msgs[5].contains("truncated line: 4 of 7"),
-            "{}",
-            msgs[5]
+            e.starts_with(&format!("{}:4: ", p.display()))
+                && e.contains("IMU time stamps not sorted: 15 after 20 (line 3); 4 backward jumps"),
+            "{e}"
         );
-        // the duplicate stamp is recoverable: counted, row dropped
-        assert_eq!(sink.faults.count(FaultKind::DuplicateImuStamp), 1);
-        let dup = sink.faults.first()[0].error.to_string();
-        assert!(
-            dup.starts_with(&at(7))
-                && dup.contains("duplicate IMU time stamp 1000000005000 (as line 6)"),
-            "{dup}"
-        );
-        assert_eq!(s.unwrap().count, 2); // rows at 1000 and 5000
+        // one jump dropping most rows: an error too (a reversed file)
+        let rows: String = (0..10)
+            .rev()
+            .map(|t| format!("{t},0,0,0,0,0,9.8\n"))
+            .collect();
+        let (_, sink, _, _d) = lint_imu(&format!("{HDR}{rows}"));
+        assert!(sink.errors[0].to_string().contains("not sorted"));
     }
 
     #[test]
@@ -421,30 +602,58 @@ mod tests {
         let p = write(
             d.path(),
             "data.csv",
-            "#timestamp [ns],filename\n10,a.png\n20,b.png\n20,c.png\n15,d.png\n30\n40,\n50,e.png\n",
+            "#timestamp [ns],filename\n1000000000010,a.png\n1000000000020,b.png\n1000000000020,c.png\n\
+             1000000000015,d.png\n1000000000030\n1000000000040,\n1000000000050,e.png\n",
         );
         let mut sink = Sink::new(false);
         let rows = scan_cam_index(&p, Path::new("/img"), &mut sink);
         let msgs: Vec<String> = sink.errors.iter().map(|e| e.to_string()).collect();
         assert_eq!(
             rows.iter().map(|r| r.t_ns).collect::<Vec<_>>(),
-            [10, 20, 50]
+            [1000000000010, 1000000000020, 1000000000050]
         );
         assert_eq!(rows[2].file, Path::new("/img/e.png"));
         assert_eq!(rows[2].line, 8);
         assert!(
-            msgs[0].contains(":4: duplicate frame time stamp 20 (as line 3)"),
+            msgs[0].contains(":6: expected 2 fields, found 1"),
             "{msgs:?}"
+        );
+        assert!(msgs[1].contains(":7: empty image file name"), "{msgs:?}");
+        assert_eq!(msgs.len(), 2, "{msgs:?}");
+        // a repeated stamp and an isolated step back: the row dropped, counted
+        let f: Vec<String> = sink
+            .faults
+            .first()
+            .iter()
+            .map(|x| x.error.to_string())
+            .collect();
+        assert_eq!(sink.faults.count(FaultKind::DuplicateFrame), 1);
+        assert_eq!(sink.faults.count(FaultKind::TimeBackwards), 1);
+        assert!(
+            f[0].contains(":4: duplicate frame time stamp 1000000000020 (as line 3)"),
+            "{f:?}"
         );
         assert!(
-            msgs[1].contains(":5: frame time stamps not sorted: 15 after 20"),
-            "{msgs:?}"
+            f[1].contains(":5: frame time stamp 1000000000015 before 1000000000020 (line 3)"),
+            "{f:?}"
         );
-        assert!(
-            msgs[2].contains(":6: expected 2 fields, found 1"),
-            "{msgs:?}"
-        );
-        assert!(msgs[3].contains(":7: empty image file name"), "{msgs:?}");
+    }
+
+    #[test]
+    fn camera_index_gaps_are_counted_per_missing_frame() {
+        let d = tempfile::tempdir().unwrap();
+        let rows: String = [0, 50, 100, 250, 300, 350, 400]
+            .iter()
+            .map(|t| format!("{t},{t}.png\n"))
+            .collect();
+        let p = write(d.path(), "data.csv", &format!("#t,f\n{rows}"));
+        let mut sink = Sink::new(true);
+        let rows = scan_cam_index(&p, Path::new("/img"), &mut sink);
+        assert_eq!(rows.len(), 7);
+        assert!(sink.errors.is_empty());
+        assert_eq!(sink.faults.count(FaultKind::FrameGap), 2);
+        let e = sink.faults.first()[0].error.to_string();
+        assert!(e.contains(":5: 2 frame(s) missing before this one"), "{e}");
     }
 
     #[test]

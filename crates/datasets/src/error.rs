@@ -125,6 +125,19 @@ pub enum FaultKind {
     UndecodableMessage,
     /// An MCAP message older than what was already emitted (beyond the reorder window; dropped).
     LateMessage,
+    /// A csv row (IMU sample, camera frame) stamped earlier than the last one accepted, as after
+    /// a clock jump backwards (dropped until the stamps pass the last accepted one again).
+    TimeBackwards,
+    /// An IMU row with a NaN or infinite value (dropped; the gap it leaves is handled as one).
+    ImuNonfinite,
+    /// A camera frame with the stamp of the previous one, or its rows repeated (dropped).
+    DuplicateFrame,
+    /// A camera frame identical to the previous one (same image bytes, or the same feature ids
+    /// at the same pixels): a frozen camera repeating its last frame (dropped).
+    FrozenFrame,
+    /// Frames missing from a camera's stamps (a gap of more than 1.5 frame periods; counted
+    /// per missing frame and camera).
+    FrameGap,
 }
 
 impl FaultKind {
@@ -139,6 +152,13 @@ impl FaultKind {
             }
             FaultKind::UndecodableMessage => "undecodable MCAP messages (message dropped)",
             FaultKind::LateMessage => "MCAP messages out of time order (message dropped)",
+            FaultKind::TimeBackwards => {
+                "rows stamped earlier than the last accepted one (clock jump; row dropped)"
+            }
+            FaultKind::ImuNonfinite => "IMU rows with NaN or infinite values (row dropped)",
+            FaultKind::DuplicateFrame => "duplicated camera frames (frame dropped)",
+            FaultKind::FrozenFrame => "frozen camera: frames repeating the last one (dropped)",
+            FaultKind::FrameGap => "camera frames missing from the stamps (per camera)",
         }
     }
 }

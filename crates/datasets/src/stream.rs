@@ -2,7 +2,7 @@
 //! `camN/features.csv` (`timestamp,feature_id,u,v`, rows grouped by frame in time order),
 //! optional ground truth, Kalibr YAML. Yields `Measurement::Features` merged with the IMU.
 
-use crate::csv::{ImuCsv, ImuItem, Span};
+use crate::csv::{ImuCsv, ImuItem, Order, Span, Step, frame_gaps};
 use crate::error::{DatasetError, FaultKind, FaultLog, Sink};
 use crate::text::{Lines, is_comment, parse_f64, parse_ns, split_fields};
 use crate::worker::lock;
@@ -79,12 +79,21 @@ impl StreamWriter {
     }
 }
 
+/// A frame as read: stamp, observations, first line.
+type RawFrame = (i64, Vec<FeatureObs>, usize);
+
+/// A frame repeating the last one exactly is taken for a frozen camera from this many
+/// observations on (a frame of one or two features may repeat when nothing moves).
+const FROZEN_MIN_OBS: usize = 5;
+
 /// Streams one camera's `features.csv`, one frame (group of rows with one stamp) at a time.
 pub(crate) struct FeatureCsv {
     lines: Lines,
     pending: Option<(i64, FeatureObs, usize)>,
-    /// Stamp and first line of the last frame emitted.
-    last: Option<(i64, usize)>,
+    /// Stamp and first line of the last frame emitted, and the backward jumps met.
+    pub order: Order,
+    /// The observations of the last frame emitted (a frozen camera repeats them).
+    prev: Vec<FeatureObs>,
     seen: HashSet<u64>,
     /// Bad rows met inside a frame: the frame goes on, the errors come next.
     deferred: VecDeque<DatasetError>,
@@ -96,7 +105,8 @@ impl FeatureCsv {
         Ok(FeatureCsv {
             lines: Lines::open(path)?,
             pending: None,
-            last: None,
+            order: Order::default(),
+            prev: Vec::new(),
             seen: HashSet::new(),
             deferred: VecDeque::new(),
             eof: false,
@@ -130,13 +140,90 @@ impl FeatureCsv {
         }
     }
 
-    /// The next frame: stamp and observations. A frame whose stamp is not larger than the
-    /// previous frame's is an error (rows must be grouped by frame in time order). A feature id
-    /// repeated within a frame is dropped and passed to `dup`.
+    /// The next frame: stamp and observations. Recoverable faults go to `fault` and drop what
+    /// they concern: a feature id repeated within a frame ([`FaultKind::DuplicateObservation`];
+    /// every row of the frame repeated is one [`FaultKind::DuplicateFrame`]), a frame with the
+    /// stamp of the last one ([`FaultKind::DuplicateFrame`]) or before it
+    /// ([`FaultKind::TimeBackwards`]), a frame with exactly the ids and pixels of the last one
+    /// ([`FaultKind::FrozenFrame`]).
     pub fn next_frame(
         &mut self,
-        dup: &mut dyn FnMut(DatasetError),
+        fault: &mut dyn FnMut(FaultKind, DatasetError),
     ) -> Option<Result<(i64, Vec<FeatureObs>), DatasetError>> {
+        loop {
+            let mut dups = Vec::new();
+            let (t, obs, line) = match self.read_frame(&mut dups)? {
+                Ok(f) => f,
+                Err(e) => return Some(Err(e)),
+            };
+            let path = self.lines.path();
+            if !dups.is_empty() && dups.len() == obs.len() {
+                fault(
+                    FaultKind::DuplicateFrame,
+                    DatasetError::line(
+                        path,
+                        line,
+                        format!("every row of frame {t} is listed twice: the copy dropped"),
+                    ),
+                );
+            } else {
+                for e in dups {
+                    fault(FaultKind::DuplicateObservation, e);
+                }
+            }
+            match self.order.check(t, line) {
+                Step::Next => {}
+                Step::Same(lp) => {
+                    fault(
+                        FaultKind::DuplicateFrame,
+                        DatasetError::line(
+                            path,
+                            line,
+                            format!(
+                                "frame {t} again (first at line {lp}; the frame repeated or its \
+                                 rows not contiguous): dropped"
+                            ),
+                        ),
+                    );
+                    continue;
+                }
+                Step::Back(tp, lp) => {
+                    fault(
+                        FaultKind::TimeBackwards,
+                        DatasetError::line(
+                            path,
+                            line,
+                            format!("frame {t} before frame {tp} (line {lp}): dropped"),
+                        ),
+                    );
+                    continue;
+                }
+            }
+            if obs.len() >= FROZEN_MIN_OBS && obs == self.prev {
+                fault(
+                    FaultKind::FrozenFrame,
+                    DatasetError::line(
+                        path,
+                        line,
+                        format!(
+                            "frame {t} repeats the last frame (same ids at the same pixels): \
+                             dropped"
+                        ),
+                    ),
+                );
+                continue;
+            }
+            self.prev.clone_from(&obs);
+            return Some(Ok((t, obs)));
+        }
+    }
+
+    /// The next group of rows with one stamp, with its first line; repeated feature ids are
+    /// left out and their locations put in `dups`.
+    fn read_frame(
+        &mut self,
+        dups: &mut Vec<DatasetError>,
+    ) -> Option<Result<RawFrame, DatasetError>> {
         if let Some(e) = self.deferred.pop_front() {
             return Some(Err(e));
         }
@@ -174,7 +261,7 @@ impl FeatureCsv {
                     if self.seen.insert(o.id) {
                         obs.push(o);
                     } else {
-                        dup(DatasetError::line(
+                        dups.push(DatasetError::line(
                             self.lines.path(),
                             l2,
                             format!("feature {} observed twice in frame {t}", o.id),
@@ -183,22 +270,7 @@ impl FeatureCsv {
                 }
             }
         }
-        if let Some((t_prev, l_prev)) = self.last
-            && t <= t_prev
-        {
-            let what = if t == t_prev {
-                "rows of one frame are not contiguous"
-            } else {
-                "frames not sorted"
-            };
-            return Some(Err(DatasetError::line(
-                self.lines.path(),
-                line,
-                format!("{what}: time stamp {t} after frame {t_prev} (line {l_prev})"),
-            )));
-        }
-        self.last = Some((t, line));
-        Some(Ok((t, obs)))
+        Some(Ok((t, obs, line)))
     }
 }
 
@@ -220,11 +292,16 @@ pub(crate) fn scan_features(path: &Path, sink: &mut Sink) -> Option<FeatureScan>
         }
     };
     let mut out = FeatureScan::default();
-    let mut dups = Vec::new();
+    let mut faults = Vec::new();
+    // the frames listed in order, frozen ones included (their stamps leave no gap)
+    r.order.accepted_rows = Some(Vec::new());
     loop {
-        let item = r.next_frame(&mut |e| dups.push(e));
-        for e in dups.drain(..) {
-            sink.fault(FaultKind::DuplicateObservation, e);
+        let item = r.next_frame(&mut |k, e| faults.push((k, e)));
+        // the stream meets these again and counts them there
+        for (k, e) in faults.drain(..) {
+            if !sink.strict {
+                sink.fault(k, e);
+            }
         }
         match item {
             None => break,
@@ -242,10 +319,17 @@ pub(crate) fn scan_features(path: &Path, sink: &mut Sink) -> Option<FeatureScan>
             }
         }
     }
+    if let Some(e) = r.order.unsorted(path, "frame") {
+        sink.error(e);
+        if sink.strict {
+            return None;
+        }
+    }
     if out.frames.count == 0 {
         sink.error(DatasetError::file(path, "no feature observations"));
         return None;
     }
+    frame_gaps(path, r.order.accepted_rows.as_deref().unwrap_or(&[]), sink);
     Some(out)
 }
 
@@ -287,17 +371,15 @@ impl FeatureMerge {
                     break;
                 }
                 Some(Ok(ImuItem::Sample(s))) => self.imu_next = Some(s),
-                Some(Ok(ImuItem::Duplicate(e))) => {
-                    lock(&self.faults).record(FaultKind::DuplicateImuStamp, e)
-                }
+                Some(Ok(ImuItem::Dropped(kind, e))) => lock(&self.faults).record(kind, e),
                 Some(Err(e)) => return Some(Err(e)),
             }
         }
         for k in 0..self.cams.len() {
             if self.cam_next[k].is_none() && !self.cam_done[k] {
                 let faults = &self.faults;
-                let mut dup = |e| lock(faults).record(FaultKind::DuplicateObservation, e);
-                match self.cams[k].next_frame(&mut dup) {
+                let mut fault = |kind, e| lock(faults).record(kind, e);
+                match self.cams[k].next_frame(&mut fault) {
                     None => self.cam_done[k] = true,
                     Some(Ok(f)) => self.cam_next[k] = Some(f),
                     Some(Err(e)) => return Some(Err(e)),
@@ -362,7 +444,7 @@ mod tests {
         for (k, cam) in ["cam0", "cam1"].iter().enumerate() {
             let mut r = FeatureCsv::open(&d.path().join(cam).join("features.csv")).unwrap();
             for f in &frames {
-                let (t, obs) = r.next_frame(&mut |e| panic!("{e}")).unwrap().unwrap();
+                let (t, obs) = r.next_frame(&mut |_, e| panic!("{e}")).unwrap().unwrap();
                 assert_eq!(t, f.t_ns);
                 assert_eq!(obs.len(), f.cams[k].len());
                 for (a, b) in obs.iter().zip(&f.cams[k]) {
@@ -371,7 +453,7 @@ mod tests {
                     assert!((a.uv[0] - b.uv[0]).abs() <= 5e-4 && (a.uv[1] - b.uv[1]).abs() <= 5e-4);
                 }
             }
-            assert!(r.next_frame(&mut |_| {}).is_none());
+            assert!(r.next_frame(&mut |_, _| {}).is_none());
         }
         let lm = std::fs::read_to_string(d.path().join("landmarks.csv")).unwrap();
         assert_eq!(
@@ -395,24 +477,63 @@ mod tests {
         let mut sink = Sink::new(false);
         let s = scan_features(&p, &mut sink).unwrap();
         let msgs: Vec<String> = sink.errors.iter().map(|e| e.to_string()).collect();
+        assert!(msgs[0].contains(":8: u is not finite"), "{msgs:?}");
         assert!(
-            msgs[0].contains(":6: frames not sorted: time stamp 150 after frame 200 (line 5)"),
+            msgs[1].contains(":10: feature_id '-1' is not a non-negative integer"),
             "{msgs:?}"
         );
-        assert!(msgs[1].contains(":8: u is not finite"), "{msgs:?}");
+        assert_eq!(msgs.len(), 2, "{msgs:?}");
+        let f = &sink.faults;
+        assert_eq!(f.count(FaultKind::DuplicateObservation), 1);
+        let first: Vec<String> = f.first().iter().map(|x| x.error.to_string()).collect();
         assert!(
-            msgs[2].contains(":10: feature_id '-1' is not a non-negative integer"),
-            "{msgs:?}"
+            first[0].contains(":4: feature 1 observed twice in frame 100"),
+            "{first:?}"
         );
-        assert_eq!(sink.faults.count(FaultKind::DuplicateObservation), 1);
+        // the frame stamped before the last one is dropped and counted (a clock jump back)
+        assert_eq!(f.count(FaultKind::TimeBackwards), 1);
         assert!(
-            sink.faults.first()[0]
-                .error
-                .to_string()
-                .contains(":4: feature 1 observed twice in frame 100")
+            first[1].contains(":6: frame 150 before frame 200 (line 5): dropped"),
+            "{first:?}"
         );
+        // 300 to 500: one frame of the usual 100 missing
+        assert_eq!(f.count(FaultKind::FrameGap), 1);
         assert_eq!(s.stamps, [100, 200, 250, 300, 500]);
         assert_eq!(s.observations, 2 + 1 + 1 + 1 + 1);
+    }
+
+    #[test]
+    fn repeated_and_frozen_frames_are_dropped_and_counted() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("features.csv");
+        let frame = |t: i64, du: f64| -> String {
+            (0..5)
+                .map(|i| format!("{t},{i},{},{}\n", 10.0 * i as f64 + du, 20.0))
+                .collect()
+        };
+        // 200 listed twice in a row (every row repeated), 200 again after it, 300 and 400 the
+        // same pixels as 200 (frozen), 500 moves on
+        let text = format!(
+            "timestamp,feature_id,u,v\n{}{}{}{}{}{}{}",
+            frame(100, 0.0),
+            frame(200, 1.0),
+            frame(200, 1.0),
+            frame(300, 1.0),
+            frame(400, 1.0),
+            frame(500, 2.0),
+            frame(500, 2.0).replace("500,", "600,"),
+        );
+        std::fs::write(&p, text).unwrap();
+        let mut sink = Sink::new(false);
+        let s = scan_features(&p, &mut sink).unwrap();
+        assert!(sink.errors.is_empty(), "{:?}", sink.errors);
+        let f = &sink.faults;
+        assert_eq!(f.count(FaultKind::DuplicateFrame), 1);
+        assert_eq!(f.count(FaultKind::DuplicateObservation), 0);
+        assert_eq!(f.count(FaultKind::FrozenFrame), 3, "{:?}", f.counts());
+        // frozen frames are listed frames: no gap
+        assert_eq!(f.count(FaultKind::FrameGap), 0);
+        assert_eq!(s.stamps, [100, 200, 500]);
     }
 
     #[test]

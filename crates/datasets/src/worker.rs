@@ -45,6 +45,7 @@ impl ImageWorker {
         let handle = std::thread::Builder::new()
             .name("rootvio-image-decoder".into())
             .spawn(move || {
+                let mut last: Option<Vec<u64>> = None;
                 'jobs: for job in jobs.iter() {
                     let mut images = Vec::with_capacity(job.files.len());
                     for (k, file) in job.files.iter().enumerate() {
@@ -73,6 +74,25 @@ impl ImageWorker {
                             }
                         }
                     }
+                    // a frozen camera repeats its last frame bit for bit (a real sensor's
+                    // noise never does); a constant image (black) is not taken for one
+                    let sums: Vec<u64> = images.iter().map(image_hash).collect();
+                    let varied = images.iter().any(|i| !constant(i));
+                    if varied && last.as_ref() == Some(&sums) {
+                        lock(&faults).record(
+                            FaultKind::FrozenFrame,
+                            DatasetError::file(
+                                &job.files[0],
+                                format!(
+                                    "frame {} has the same images as the frame before it \
+                                     (frozen camera): dropped",
+                                    job.t_ns
+                                ),
+                            ),
+                        );
+                        continue 'jobs;
+                    }
+                    last = Some(sums);
                     let frame = ImageFrame {
                         t_ns: job.t_ns,
                         images,
@@ -109,6 +129,26 @@ impl ImageWorker {
     }
 }
 
+/// A hash of an image's pixels (equal images, equal hashes).
+fn image_hash(img: &measurement::GrayImage) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    (img.width, img.height).hash(&mut h);
+    match &img.pixels {
+        measurement::Pixels::U8(p) => p.hash(&mut h),
+        measurement::Pixels::U16(p) => p.hash(&mut h),
+    }
+    h.finish()
+}
+
+/// True when every pixel has the same value.
+fn constant(img: &measurement::GrayImage) -> bool {
+    match &img.pixels {
+        measurement::Pixels::U8(p) => p.windows(2).all(|w| w[0] == w[1]),
+        measurement::Pixels::U16(p) => p.windows(2).all(|w| w[0] == w[1]),
+    }
+}
+
 /// Frames from a worker merged with IMU samples from a csv, in time order (IMU first on
 /// equal stamps, so the sample at a frame's time precedes it).
 pub(crate) struct ImageImuMerge {
@@ -140,9 +180,7 @@ impl ImageImuMerge {
             match self.imu.as_mut().and_then(ImuCsv::next_item) {
                 None => self.imu_done = true,
                 Some(Ok(ImuItem::Sample(s))) => self.imu_next = Some(s),
-                Some(Ok(ImuItem::Duplicate(e))) => {
-                    lock(&self.faults).record(FaultKind::DuplicateImuStamp, e)
-                }
+                Some(Ok(ImuItem::Dropped(kind, e))) => lock(&self.faults).record(kind, e),
                 Some(Err(e)) => return Some(Err(e)),
             }
         }

@@ -320,21 +320,41 @@ fn euroc_bad_csv_lines() {
         l[5] = l[4].clone(); // duplicate stamp (recoverable)
         l[8] = "1403715273,1,2".into(); // malformed
     });
+    // the NaN row and the duplicate are recoverable (dropped, counted); the malformed line is not
     let e = err_of(Dataset::open(&m));
-    assert!(e.contains("imu0/data.csv:4: w_x is not finite"), "{e}");
+    assert!(
+        e.contains("imu0/data.csv:9: expected 7 fields, found 3"),
+        "{e}"
+    );
     let r = validate(&m, &OpenOptions::default());
     let msgs: Vec<String> = r.errors.iter().map(|e| e.to_string()).collect();
-    assert_eq!(msgs.len(), 2, "{msgs:?}");
-    assert!(
-        msgs[1].contains("imu0/data.csv:9: expected 7 fields, found 3"),
-        "{msgs:?}"
-    );
+    assert_eq!(msgs.len(), 1, "{msgs:?}");
     assert_eq!(r.faults.count(FaultKind::DuplicateImuStamp), 1);
-    // unsorted camera stamps
+    assert_eq!(r.faults.count(FaultKind::ImuNonfinite), 1);
+    assert!(
+        r.faults.first()[0]
+            .error
+            .to_string()
+            .contains("imu0/data.csv:4: w_x is not finite"),
+        "{:?}",
+        r.faults.first()
+    );
+    // one camera stamp out of order: a clock step back, the row dropped and counted
     let Some((_d2, m)) = euroc_copy(3) else {
         return;
     };
     edit(&m.join("cam0/data.csv"), |l| l.swap(1, 2));
+    let ds = Dataset::open(&m).unwrap();
+    assert_eq!(ds.faults().count(FaultKind::TimeBackwards), 1);
+    // camera stamps out of order in many places: an error
+    let Some((_d4, m)) = euroc_copy(20) else {
+        return;
+    };
+    edit(&m.join("cam0/data.csv"), |l| {
+        for k in [1, 5, 9, 13] {
+            l.swap(k, k + 1);
+        }
+    });
     let e = err_of(Dataset::open(&m));
     assert!(
         e.contains("cam0/data.csv:3: frame time stamps not sorted"),
@@ -359,7 +379,8 @@ fn euroc_duplicate_imu_stamp_is_skipped_while_streaming() {
         l.insert(3, dup);
     });
     let ds = Dataset::open(&m).unwrap();
-    assert_eq!(ds.faults().count(FaultKind::DuplicateImuStamp), 1);
+    // counted once, by the stream that drops the row (not also by the scan at open)
+    assert_eq!(ds.faults().count(FaultKind::DuplicateImuStamp), 0);
     let (v, it) = collect(&ds);
     let n_imu = v
         .iter()

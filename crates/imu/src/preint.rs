@@ -79,6 +79,17 @@ fn lerp(a: &ImuSample, b: &ImuSample, t_ns: i64) -> (Vector3<f64>, Vector3<f64>)
     )
 }
 
+/// An interval between two IMU samples longer than this is a gap (samples lost) whose
+/// interpolated measurement cannot be trusted as a measurement, ns: 250 ms. Shorter holes are
+/// bridged by the interpolation alone (weakening the factor there made the smoother drift when
+/// the frames of the hole were lost too).
+pub const GAP_NS: i64 = 250_000_000;
+/// Standard deviation of the accelerometer's deviation from the interpolated one inside a gap,
+/// per second of gap, m/s² / s.
+pub const GAP_ACCEL_PER_S: f64 = 2.0;
+/// Standard deviation of the gyroscope's deviation inside a gap, per second of gap, rad/s / s.
+pub const GAP_GYRO_PER_S: f64 = 0.5;
+
 fn ns_to_s<S: Scalar>(dt_ns: i64) -> S {
     S::c(dt_ns as f64 * 1e-9)
 }
@@ -143,12 +154,14 @@ impl<S: Scalar> Preintegration<S> {
         // knots: t0 (interpolated), samples strictly inside, t_end (interpolated)
         let (g0, a0) = lerp(&samples[lo], &samples[lo + 1], t0);
         let mut prev = (t0, g0, a0);
-        for s in &samples[lo + 1..hi] {
+        for (i, s) in samples.iter().enumerate().take(hi).skip(lo + 1) {
             self.step(&prev, &(s.t_ns, s.gyro, s.accel));
+            self.gap_noise(s.t_ns - prev.0, s.t_ns - samples[i - 1].t_ns);
             prev = (s.t_ns, s.gyro, s.accel);
         }
         let (g1, a1) = lerp(&samples[hi - 1], &samples[hi], t_end_ns);
         self.step(&prev, &(t_end_ns, g1, a1));
+        self.gap_noise(t_end_ns - prev.0, samples[hi].t_ns - samples[hi - 1].t_ns);
         self.t_end_ns = t_end_ns;
         Ok(())
     }
@@ -194,6 +207,28 @@ impl<S: Scalar> Preintegration<S> {
             }
         }
         Ok((lo, hi))
+    }
+
+    /// A step of `h_ns` inside an interval of `span_ns` between two samples: over
+    /// [`GAP_NS`] the interval is an IMU gap (samples lost), and the interpolated measurement
+    /// can be far from the motion; the unknown deviation (accelerometer [`GAP_ACCEL_PER_S`]
+    /// and gyroscope [`GAP_GYRO_PER_S`] per second of gap, held over the step) is added to
+    /// the covariance, so that the factor across the gap weighs what it knows.
+    fn gap_noise(&mut self, h_ns: i64, span_ns: i64) {
+        if span_ns <= GAP_NS || h_ns <= 0 {
+            return;
+        }
+        let span = span_ns as f64 * 1e-9;
+        let h = h_ns as f64 * 1e-9;
+        let (sa, sg) = (GAP_ACCEL_PER_S * span, GAP_GYRO_PER_S * span);
+        // a constant deviation u over h moves δφ by h u_g, δv by h u_a and δp by ½ h² u_a;
+        // each added on its own (no correlation: a well-conditioned covariance in f32 too)
+        let var = [0.5 * h * h * sa, h * sg, h * sa].map(|x| S::c(x * x));
+        for (k, v) in var.iter().enumerate() {
+            for i in 0..3 {
+                self.cov[(3 * k + i, 3 * k + i)] += *v;
+            }
+        }
     }
 
     /// One mid-point step between knots `a` and `b` (time ns, gyro, accel), propagating the
