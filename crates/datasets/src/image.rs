@@ -29,29 +29,23 @@ pub(crate) fn png_size(path: &Path) -> Result<(u32, u32), String> {
 /// Decodes a whole PNG file and drops the pixels: `Ok((width, height))` when every row
 /// decodes, else why not (truncated file, corrupt data, bad checksum).
 pub fn check_png(path: &Path) -> Result<(u32, u32), String> {
-    let f = File::open(path).map_err(|e| e.to_string())?;
-    let mut dec = png::Decoder::new(BufReader::with_capacity(1 << 16, f));
-    dec.set_transformations(png::Transformations::IDENTITY);
-    let mut reader = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
-    bounded(reader.info().width, reader.info().height)?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| "PNG too large".to_string())?;
-    let mut buf = vec![0u8; size];
-    let out = reader
-        .next_frame(&mut buf)
-        .map_err(|e| format!("corrupt PNG: {e}"))?;
+    let (mut reader, _, out) = read_png(path, png::Transformations::IDENTITY)?;
     // the image data must end cleanly (IEND after the last IDAT, checksums right)
     reader.finish().map_err(|e| format!("corrupt PNG: {e}"))?;
     Ok((out.width, out.height))
 }
 
-/// Decodes a PNG file to a grayscale image: 8-bit gray stays 8-bit, 16-bit gray stays 16-bit,
-/// colour is converted to 8-bit luma (ITU-R BT.601 weights), palette / low bit depths expanded.
-pub(crate) fn decode_png(path: &Path) -> Result<GrayImage, String> {
+type PngReader = png::Reader<BufReader<File>>;
+
+/// Opens a PNG, checks its header size ([`bounded`]) and decodes its first frame with
+/// `transformations`: the reader (positioned after the frame), the pixel buffer and its layout.
+fn read_png(
+    path: &Path,
+    transformations: png::Transformations,
+) -> Result<(PngReader, Vec<u8>, png::OutputInfo), String> {
     let f = File::open(path).map_err(|e| e.to_string())?;
     let mut dec = png::Decoder::new(BufReader::with_capacity(1 << 16, f));
-    dec.set_transformations(png::Transformations::EXPAND);
+    dec.set_transformations(transformations);
     let mut reader = dec.read_info().map_err(|e| format!("not a PNG: {e}"))?;
     bounded(reader.info().width, reader.info().height)?;
     let size = reader
@@ -61,6 +55,13 @@ pub(crate) fn decode_png(path: &Path) -> Result<GrayImage, String> {
     let out = reader
         .next_frame(&mut buf)
         .map_err(|e| format!("corrupt PNG: {e}"))?;
+    Ok((reader, buf, out))
+}
+
+/// Decodes a PNG file to a grayscale image: 8-bit gray stays 8-bit, 16-bit gray stays 16-bit,
+/// colour is converted to 8-bit luma (ITU-R BT.601 weights), palette / low bit depths expanded.
+pub(crate) fn decode_png(path: &Path) -> Result<GrayImage, String> {
+    let (_, mut buf, out) = read_png(path, png::Transformations::EXPAND)?;
     buf.truncate(out.buffer_size());
     let (w, h) = (out.width, out.height);
     let n = w as usize * h as usize;

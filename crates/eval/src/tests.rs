@@ -531,6 +531,17 @@ fn rpe_pairs_and_errors() {
     assert!((t - 0.01).abs() < 1e-12 && r == 0.0);
 }
 
+/// Poses 50 ms apart.
+fn stamped(v: &[SE3<f64>]) -> Vec<StampedPose> {
+    v.iter()
+        .enumerate()
+        .map(|(k, &pose)| StampedPose {
+            t_ns: k as i64 * 50_000_000,
+            pose,
+        })
+        .collect()
+}
+
 #[test]
 fn nees_of_known_errors() {
     let mut rng = ChaCha8Rng::seed_from_u64(12);
@@ -558,18 +569,9 @@ fn nees_of_known_errors() {
         want.1 += ep.norm_squared() / (sp * sp);
     }
     let n = gt.len() as f64;
-    let stamp = |v: &[SE3<f64>]| {
-        v.iter()
-            .enumerate()
-            .map(|(k, &pose)| StampedPose {
-                t_ns: k as i64 * 50_000_000,
-                pose,
-            })
-            .collect()
-    };
-    let g = Trajectory::from_poses(stamp(&gt));
+    let g = Trajectory::from_poses(stamped(&gt));
     let e = Trajectory {
-        poses: stamp(&est),
+        poses: stamped(&est),
         cov: Some(cov),
     };
     let ev = evaluate(&g, &e, &opts(AlignMode::None)).unwrap();
@@ -638,19 +640,10 @@ fn nees_with_anisotropic_covariances_in_the_ov_eval_frames() {
     }
     let n = gt.len() as f64;
     let (want_o, want_p) = (want.0 / n, want.1 / n);
-    let stamp = |v: &[SE3<f64>]| -> Vec<StampedPose> {
-        v.iter()
-            .enumerate()
-            .map(|(k, &pose)| StampedPose {
-                t_ns: k as i64 * 50_000_000,
-                pose,
-            })
-            .collect()
-    };
-    let g = Trajectory::from_poses(stamp(&gt));
+    let g = Trajectory::from_poses(stamped(&gt));
     let nees_of = |poses: &[SE3<f64>]| {
         let e = Trajectory {
-            poses: stamp(poses),
+            poses: stamped(poses),
             cov: Some(cov.clone()),
         };
         evaluate(&g, &e, &opts(AlignMode::None))
