@@ -12,8 +12,10 @@ use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct InfoArgs {
-    /// Dataset folder or file.
-    pub path: PathBuf,
+    /// Dataset folder or file (may be left out with `--calib`: then only the calibration is
+    /// read and printed).
+    #[arg(required_unless_present = "calib")]
+    pub path: Option<PathBuf>,
     /// Dataset format (detected from the layout by default).
     #[arg(long, value_parser = crate::auto_or::<Format>, default_value = "auto",
           value_name = "auto|euroc|kitti|mcap|stream")]
@@ -35,23 +37,33 @@ pub struct InfoArgs {
 
 pub fn execute(a: InfoArgs) -> Result<(), CliError> {
     let format = a.format;
+    let rig = a
+        .calib
+        .as_deref()
+        .map(crate::cmd_run::load_calib)
+        .transpose()?;
+    let Some(path) = a.path else {
+        // `info --calib FILE` alone: the calibration as a run would read it
+        let (Some(rig), Some(file)) = (rig, a.calib) else {
+            unreachable!("clap requires PATH unless --calib is given")
+        };
+        print!("{}", describe_rig(&rig, &[file]));
+        return Ok(());
+    };
     let opts = OpenOptions {
         format,
         image_topics: a.image_topics,
         imu_topic: a.imu_topic,
-        rig: a
-            .calib
-            .as_deref()
-            .map(crate::cmd_run::load_calib)
-            .transpose()?,
+        rig,
     };
-    let mut report = datasets::validate(&a.path, &opts);
+    let a_path = path;
+    let mut report = datasets::validate(&a_path, &opts);
     let images = check_images(&report.images);
     // nothing could be indexed: the first error is the one-line message
     let Some(info) = &report.info else {
         return Err(match report.errors.into_iter().next() {
             Some(e) => CliError::msg(e),
-            None => CliError::Msg(format!("{}: not a dataset", a.path.display())),
+            None => CliError::Msg(format!("{}: not a dataset", a_path.display())),
         });
     };
     print!("{}", describe(info));
@@ -82,7 +94,7 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
         let more = if n > SHOWN_IMAGES { ", ..." } else { "" };
         return Err(CliError::Msg(format!(
             "{}: {n} of {} images unreadable: {}{more}",
-            a.path.display(),
+            a_path.display(),
             images.checked,
             first_images.join("; ")
         )));
@@ -98,7 +110,7 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
             .unwrap_or_default();
         Err(CliError::Msg(format!(
             "{}: unusable, {n} error(s); first: {first}",
-            a.path.display()
+            a_path.display()
         )))
     }
 }
@@ -135,6 +147,71 @@ fn rate(r: Option<f64>) -> String {
 }
 
 /// The description block.
+/// The calibration lines of `info`: cameras (model, size, intrinsics, extrinsics) and the IMU
+/// noise; `calib_files` are named as the source.
+pub fn describe_rig(rig: &calib::Rig, calib_files: &[PathBuf]) -> String {
+    let mut s = String::new();
+    let mut line = |l: String| {
+        s.push_str(&l);
+        s.push('\n');
+    };
+    line(format!(
+        "calibration:  {} camera(s), time offset {} ns{}",
+        rig.cameras.len(),
+        rig.time_offset_ns,
+        if calib_files.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (from {})",
+                calib_files
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        }
+    ));
+    for c in &rig.cameras {
+        let p: Vec<String> = c
+            .camera
+            .params()
+            .iter()
+            .map(|v| format!("{v:.6}"))
+            .collect();
+        let t = c.t_i_c.t;
+        // radtan with zero distortion is a plain pinhole (KITTI's rectified images);
+        // without an IMU the extrinsics are relative to cam0 (the body frame)
+        let pinhole = c.camera.model_name() == "pinhole-radtan"
+            && c.camera.params().iter().skip(4).all(|v| *v == 0.0);
+        let model = if pinhole {
+            "pinhole (radtan with zero distortion)"
+        } else {
+            c.camera.model_name()
+        };
+        let frame = if rig.imu.is_some() { "t_i_c" } else { "t_c0_c" };
+        line(format!(
+            "  {:<11} {} {}x{} [{}], {frame} = ({:.4}, {:.4}, {:.4}) m",
+            c.label,
+            model,
+            c.width,
+            c.height,
+            p.join(", "),
+            t.x,
+            t.y,
+            t.z
+        ));
+    }
+    if let Some(imu) = &rig.imu {
+        let n = &imu.noise;
+        line(format!(
+            "  imu         gyro noise {:.3e} rad/s/sqrt(Hz), gyro walk {:.3e}, accel noise {:.3e} m/s^2/sqrt(Hz), accel walk {:.3e}",
+            n.gyro_noise_density, n.gyro_random_walk, n.accel_noise_density, n.accel_random_walk
+        ));
+    }
+    s
+}
+
 pub fn describe(info: &DatasetInfo) -> String {
     let mut s = String::new();
     let mut line = |l: String| {
@@ -181,65 +258,9 @@ pub fn describe(info: &DatasetInfo) -> String {
         None => line("imu:          none".into()),
     }
     match &info.rig {
-        Some(rig) => {
-            line(format!(
-                "calibration:  {} camera(s), time offset {} ns{}",
-                rig.cameras.len(),
-                rig.time_offset_ns,
-                if info.calib_files.is_empty() {
-                    String::new()
-                } else {
-                    format!(
-                        " (from {})",
-                        info.calib_files
-                            .iter()
-                            .map(|p| p.display().to_string())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                }
-            ));
-            for c in &rig.cameras {
-                let p: Vec<String> = c
-                    .camera
-                    .params()
-                    .iter()
-                    .map(|v| format!("{v:.6}"))
-                    .collect();
-                let t = c.t_i_c.t;
-                // radtan with zero distortion is a plain pinhole (KITTI's rectified images);
-                // without an IMU the extrinsics are relative to cam0 (the body frame)
-                let pinhole = c.camera.model_name() == "pinhole-radtan"
-                    && c.camera.params().iter().skip(4).all(|v| *v == 0.0);
-                let model = if pinhole {
-                    "pinhole (radtan with zero distortion)"
-                } else {
-                    c.camera.model_name()
-                };
-                let frame = if rig.imu.is_some() { "t_i_c" } else { "t_c0_c" };
-                line(format!(
-                    "  {:<11} {} {}x{} [{}], {frame} = ({:.4}, {:.4}, {:.4}) m",
-                    c.label,
-                    model,
-                    c.width,
-                    c.height,
-                    p.join(", "),
-                    t.x,
-                    t.y,
-                    t.z
-                ));
-            }
-            if let Some(imu) = &rig.imu {
-                let n = &imu.noise;
-                line(format!(
-                    "  imu         gyro noise {:.3e} rad/s/sqrt(Hz), gyro walk {:.3e}, accel noise {:.3e} m/s^2/sqrt(Hz), accel walk {:.3e}",
-                    n.gyro_noise_density,
-                    n.gyro_random_walk,
-                    n.accel_noise_density,
-                    n.accel_random_walk
-                ));
-            }
-        }
+        Some(rig) => describe_rig(rig, &info.calib_files)
+            .lines()
+            .for_each(|l| line(l.to_string())),
         None => line("calibration:  none".into()),
     }
     match &info.ground_truth {
@@ -304,7 +325,7 @@ mod tests {
 
     fn args(path: &Path) -> InfoArgs {
         InfoArgs {
-            path: path.to_path_buf(),
+            path: Some(path.to_path_buf()),
             format: None,
             image_topics: Vec::new(),
             imu_topic: None,

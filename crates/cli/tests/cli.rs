@@ -174,3 +174,38 @@ fn simulate_out_must_be_new_or_empty_unless_overwrite() {
         "{e}"
     );
 }
+
+/// `info --calib FILE` without a dataset prints the calibration as a run reads it (every shipped
+/// model), and a broken file is one error line with exit 2.
+#[test]
+fn info_prints_a_calibration_file_alone() {
+    let ds = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets");
+    for (file, want) in [
+        ("euroc/kalibr_imucam_chain.yaml", "pinhole-radtan 752x480"),
+        ("euroc/basalt_ds_calib.json", "ds 752x480"),
+        ("tumvi/kalibr_imucam_chain.yaml", "kb4 512x512"),
+        ("tumvi/basalt_eucm_calib.json", "eucm 512x512"),
+    ] {
+        let p = ds.join(file);
+        let o = rootvio(&["info", "--calib", p.to_str().unwrap()]);
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{file}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(
+            out.starts_with("calibration:  2 camera(s)") && out.contains(want),
+            "{file}:\n{out}"
+        );
+        assert!(out.contains("  imu         gyro noise"), "{file}:\n{out}");
+    }
+    let d = tempfile::tempdir().unwrap();
+    let bad = d.path().join("bad.yaml");
+    std::fs::write(&bad, "cam0:\n  camera_model: [\n").unwrap();
+    let o = rootvio(&["info", "--calib", bad.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("bad.yaml:"), "{err}");
+}
