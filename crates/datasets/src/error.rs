@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
+use trajectory::one_line;
 
 /// A problem that makes a dataset (or one item of it) unusable.
 #[derive(Debug, thiserror::Error)]
@@ -91,23 +92,6 @@ impl DatasetError {
             msg: one_line(msg.into()),
         }
     }
-}
-
-/// Escapes control characters (a `\r` inside a csv field, a newline in an MCAP topic name) so
-/// that a message quoting file content stays one line.
-pub(crate) fn one_line(s: String) -> String {
-    if !s.chars().any(char::is_control) {
-        return s;
-    }
-    s.chars()
-        .map(|c| {
-            if c.is_control() {
-                c.escape_default().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect()
 }
 
 /// Kinds of recoverable faults: the item is skipped, counted and the stream goes on.

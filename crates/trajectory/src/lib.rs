@@ -233,9 +233,10 @@ impl TrajectoryError {
     }
 }
 
-/// Escapes control characters (a `\r` inside a field) so that a message quoting file content
-/// stays one line.
-fn one_line(s: String) -> String {
+/// Escapes control characters (a `\r` inside a field, a newline in an MCAP topic name) so
+/// that a message quoting file content stays one line. Shared by the readers' error types
+/// (`datasets` calls it too).
+pub fn one_line(s: String) -> String {
     if !s.chars().any(char::is_control) {
         return s;
     }
