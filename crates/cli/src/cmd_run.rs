@@ -652,7 +652,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         }
         if d.series
             .keys()
-            .any(|k| k == "cond_f" || k.starts_with("calib."))
+            .any(|k| k == "cond_f" || k == "cond_r" || k.starts_with("calib."))
         {
             files.extend(filter_plot(
                 d,
@@ -790,20 +790,25 @@ fn filter_plot(
         trans.iter().map(|k| label(k)).collect(),
         rot.iter().map(|k| label(k)).collect(),
     );
+    // the SRF records cond(F), the SRIF cond(R) (seed 000 Fig. 4 bottom)
+    let cond_of = match d.series.get("cond_r") {
+        Some(c) => ("R", Some(c), "log10 cond(R) [-]", "cond(R)"),
+        None => ("F", d.series.get("cond_f"), "log10 cond(F) [-]", "cond(F)"),
+    };
     let titles = [
-        format!("Condition number of F per update ({what})"),
+        format!("Condition number of {} per update ({what})", cond_of.0),
         format!("Time offset estimate t_d ({what})"),
         format!("Extrinsic translation p_I_C change from its start ({what})"),
         format!("Extrinsic rotation R_I_C change from its start ({what})"),
     ];
     let mut panels = Vec::new();
-    if let Some(c) = d.series.get("cond_f") {
+    if let Some(c) = cond_of.1 {
         panels.push(eval::plot::Panel {
             title: &titles[0],
             xlabel: "time [s]",
-            ylabel: "log10 cond(F) [-]",
+            ylabel: cond_of.2,
             series: vec![(
-                "cond(F)",
+                cond_of.3,
                 c.iter()
                     .map(|&(ns, v)| (t(ns), v.max(1.0).log10()))
                     .collect(),

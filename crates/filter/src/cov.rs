@@ -29,6 +29,92 @@ pub(crate) enum Cov<S: SqrtScalar> {
     },
     /// Dense symmetric `P`.
     Ekf { p: Mat<S> },
+    /// Square-root information `Λ = RᵀR` (the SRIF baseline of seed 000 Table III / Fig. 4).
+    Srif(Srif<S>),
+}
+
+/// The SRIF's state. Right after cloning, the newest clone *is* the propagated IMU pose (plus
+/// `j·δt_d`): the covariance is singular there and the information form cannot hold it. So the
+/// newest clone is kept implicit (`alias`) and `R` spans the other states; Jacobians on its
+/// columns are folded onto the IMU pose (and t_d), and it is made a state of its own at the next
+/// propagation, where the process noise separates it from the new IMU pose
+/// ([`sqrt::filter::srif_propagate`] with `keep`). In exact arithmetic this is the EKF.
+#[derive(Clone, Debug)]
+pub(crate) struct Srif<S: SqrtScalar> {
+    /// Upper-triangular square-root information over the explicit states.
+    r: Mat<S>,
+    /// The implicit newest clone: `(column in the full state, t_d coupling)`.
+    alias: Option<(usize, Option<(usize, [S; 6])>)>,
+    /// `P` of the explicit states (f64), computed on demand for the χ² gate.
+    p: Option<Mat<f64>>,
+}
+
+impl<S: SqrtScalar> Srif<S> {
+    fn dim(&self) -> usize {
+        self.r.ncols() + if self.alias.is_some() { 6 } else { 0 }
+    }
+
+    /// Columns of the full state → the explicit ones: `H_int = H T` with `x = T x_int`.
+    fn fold(&self, h: MatRef<'_, S>) -> Mat<S> {
+        let Some((at, td)) = self.alias else {
+            return h.to_owned();
+        };
+        let (m, n) = h.shape();
+        let mut out = Mat::<S>::from_fn(
+            m,
+            n - 6,
+            |i, j| {
+                if j < at { h[(i, j)] } else { h[(i, j + 6)] }
+            },
+        );
+        for k in 0..6 {
+            for i in 0..m {
+                let v = h[(i, at + k)];
+                out[(i, k)] += v;
+                if let Some((c, jt)) = td {
+                    out[(i, c)] += v * jt[k];
+                }
+            }
+        }
+        out
+    }
+
+    /// Explicit increment → full-state increment (`δx = T δx_int`).
+    fn unfold(&self, dx: Col<S>) -> Col<S> {
+        let Some((at, td)) = self.alias else {
+            return dx;
+        };
+        let n = dx.nrows() + 6;
+        Col::from_fn(n, |i| {
+            if i < at {
+                dx[i]
+            } else if i < at + 6 {
+                let k = i - at;
+                dx[k] + td.map_or(S::c(0.0), |(c, jt)| jt[k] * dx[c])
+            } else {
+                dx[i - 6]
+            }
+        })
+    }
+
+    /// The rows of `T` for the full-state indices `c0..c0 + k` (f64).
+    fn t_rows(&self, c0: usize, k: usize) -> Mat<f64> {
+        let n = self.r.ncols();
+        let mut t = Mat::<f64>::zeros(k, n);
+        for (a, e) in (c0..c0 + k).enumerate() {
+            match self.alias {
+                Some((at, td)) if (at..at + 6).contains(&e) => {
+                    t[(a, e - at)] = 1.0;
+                    if let Some((c, jt)) = td {
+                        t[(a, c)] += jt[e - at].f64();
+                    }
+                }
+                Some((at, _)) if e >= at + 6 => t[(a, e - 6)] = 1.0,
+                _ => t[(a, e)] = 1.0,
+            }
+        }
+        t
+    }
 }
 
 /// A feature appended by [`Cov::append_feature`].
@@ -52,6 +138,17 @@ impl<S: SqrtScalar> Cov<S> {
                     }
                 }),
             },
+            crate::UpdateKind::Srif => Cov::Srif(Srif {
+                r: Mat::from_fn(n, n, |i, j| {
+                    if i == j {
+                        S::c(1.0 / sig[i])
+                    } else {
+                        S::c(0.0)
+                    }
+                }),
+                alias: None,
+                p: None,
+            }),
             k => Cov::Srf {
                 u: Mat::from_fn(n, n, |i, j| if i == j { S::c(sig[i]) } else { S::c(0.0) }),
                 llt: k == crate::UpdateKind::Llt,
@@ -64,6 +161,7 @@ impl<S: SqrtScalar> Cov<S> {
         match self {
             Cov::Srf { u, .. } => u.ncols(),
             Cov::Ekf { p } => p.ncols(),
+            Cov::Srif(f) => f.dim(),
         }
     }
 
@@ -78,7 +176,7 @@ impl<S: SqrtScalar> Cov<S> {
         q: MatRef<'_, S>,
         at: usize,
         td: Option<(usize, [S; 6])>,
-    ) {
+    ) -> Result<(), FilterError> {
         match self {
             Cov::Srf { u, .. } => {
                 let spec = CloneSpec {
@@ -121,7 +219,31 @@ impl<S: SqrtScalar> Cov<S> {
                 }
                 *p = pc;
             }
+            Cov::Srif(f) => {
+                let z = S::c(0.0);
+                let no_noise = (0..w_half.nrows()).all(|i| w_half[(i, i)] == z);
+                if no_noise {
+                    // cloning without propagation (the first frame): y = x_I, the clone stays
+                    // implicit; a second implicit clone at the same time cannot be held
+                    let identity = (0..15).all(|i| {
+                        (0..15).all(|j| phi[(i, j)] == if i == j { S::c(1.0) } else { z })
+                    });
+                    if f.alias.is_some() || !identity {
+                        return Err(FilterError::NotPositiveDefinite {
+                            what: "SRIF cloning without process noise",
+                        });
+                    }
+                } else {
+                    let keep = f
+                        .alias
+                        .map(|(a, t)| sqrt::filter::KeepPose { at: a, td: t });
+                    f.r = sqrt::filter::srif_propagate(f.r.as_ref(), phi, w_half, keep)?;
+                }
+                f.alias = Some((at, td));
+                f.p = None;
+            }
         }
+        Ok(())
     }
 
     /// Removes the states `drop` (sorted, unique), seed 000 eq. 19.
@@ -136,6 +258,27 @@ impl<S: SqrtScalar> Cov<S> {
                 marginalize_in_place(u, drop, Par::Seq, MemStack::new(&mut buf));
             }
             Cov::Ekf { p } => *p = ekf_marginalize(p.as_ref(), drop),
+            Cov::Srif(f) => {
+                // the implicit clone is a function of other states: dropping it is forgetting it
+                let mut int = Vec::with_capacity(drop.len());
+                for &d in drop {
+                    match f.alias {
+                        Some((at, _)) if (at..at + 6).contains(&d) => {}
+                        Some((at, _)) if d >= at + 6 => int.push(d - 6),
+                        _ => int.push(d),
+                    }
+                }
+                if let Some((at, _)) = f.alias
+                    && drop.iter().any(|d| (at..at + 6).contains(d))
+                {
+                    debug_assert!((at..at + 6).all(|d| drop.contains(&d)));
+                    f.alias = None;
+                }
+                if !int.is_empty() {
+                    f.r = sqrt::filter::srif_marginalize(f.r.as_ref(), &int);
+                }
+                f.p = None;
+            }
         }
     }
 
@@ -155,6 +298,12 @@ impl<S: SqrtScalar> Cov<S> {
                 Ok((dx, info.cond_f))
             }
             Cov::Ekf { p } => Ok((ekf_update_joseph(p, h, r)?, f64::NAN)),
+            Cov::Srif(f) => {
+                let hi = f.fold(h);
+                let (dx, info) = sqrt::filter::srif_update(&mut f.r, hi.as_ref(), r)?;
+                f.p = None;
+                Ok((f.unfold(dx), info.cond_f))
+            }
         }
     }
 
@@ -166,6 +315,18 @@ impl<S: SqrtScalar> Cov<S> {
                     return Ok(mahalanobis(h, u.as_ref(), r)?.f64());
                 }
                 small_mahalanobis(u.as_ref(), h, r, work)
+            }
+            Cov::Srif(f) => {
+                let hi = f.fold(h);
+                if f.p.is_none() {
+                    let n = f.r.ncols();
+                    let eye = Mat::<f64>::from_fn(n, n, |i, j| if i == j { 1.0 } else { 0.0 });
+                    f.p = Some(sqrt::filter::srif_covariance_of(f.r.as_ref(), eye.as_ref()));
+                }
+                let p = f.p.as_ref().expect("just set");
+                let h64 = Mat::<f64>::from_fn(hi.nrows(), hi.ncols(), |i, j| hi[(i, j)].f64());
+                let r64 = Col::<f64>::from_fn(r.nrows(), |i| r[i].f64());
+                dense_mahalanobis(h64.as_ref(), p.as_ref(), r64.as_ref())
             }
             Cov::Ekf { p } => {
                 // only the touched leading k columns of H enter (HPHᵀ over P[..k, ..k])
@@ -218,6 +379,15 @@ impl<S: SqrtScalar> Cov<S> {
                 *p = pa;
                 Ok(Appended { df, h_null, r_null })
             }
+            Cov::Srif(f) => {
+                let (rn, df, h_null, r_null) = {
+                    let fr = &*f;
+                    sqrt::filter::srif_append_feature(fr.r.as_ref(), |h| fr.fold(h), hx, hf, r)?
+                };
+                f.r = rn;
+                f.p = None;
+                Ok(Appended { df, h_null, r_null })
+            }
         }
     }
 
@@ -244,6 +414,15 @@ impl<S: SqrtScalar> Cov<S> {
                     }
                 }
             }
+            Cov::Srif(f) => {
+                let t = f.t_rows(c0, k);
+                let pk = sqrt::filter::srif_covariance_of(f.r.as_ref(), t.as_ref());
+                for (a, oa) in out.iter_mut().enumerate() {
+                    for (b, ob) in oa.iter_mut().enumerate() {
+                        *ob = pk[(a, b)];
+                    }
+                }
+            }
         }
         out
     }
@@ -252,6 +431,30 @@ impl<S: SqrtScalar> Cov<S> {
     pub fn covariance(&self) -> Vec<Vec<f64>> {
         self.marginal(0, self.dim())
     }
+}
+
+/// `rᵀ(HPHᵀ + I)⁻¹r` in f64 over the leading columns `H` touches.
+fn dense_mahalanobis(
+    h: MatRef<'_, f64>,
+    p: MatRef<'_, f64>,
+    r: ColRef<'_, f64>,
+) -> Result<f64, FilterError> {
+    let m = h.nrows();
+    let k = sqrt::filter::touched_cols(h);
+    let hk = h.subcols(0, k);
+    let t = hk * p.submatrix(0, 0, k, k);
+    let s = nalgebra::DMatrix::<f64>::from_fn(m, m, |i, j| {
+        let mut acc = if i == j { 1.0 } else { 0.0 };
+        for l in 0..k {
+            acc += t[(i, l)] * hk[(j, l)];
+        }
+        acc
+    });
+    let rr = nalgebra::DVector::<f64>::from_fn(m, |i, _| r[i]);
+    let c = nalgebra::Cholesky::new(s).ok_or(FilterError::NotPositiveDefinite {
+        what: "innovation covariance",
+    })?;
+    Ok(rr.dot(&c.solve(&rr)))
 }
 
 /// Largest row count of [`small_mahalanobis`] (SLAM re-observations, short MSCKF tracks).

@@ -145,11 +145,6 @@ impl<S: SqrtScalar> Filter<S> {
         let imu = rig
             .imu
             .ok_or_else(|| FilterSetupError::Rig("the rig has no IMU noise model".into()))?;
-        if cfg.update == UpdateKind::Srif {
-            return Err(FilterSetupError::Config(
-                "update `srif` is not available in the estimator yet (the kernel is in sqrt::filter::srif)".into(),
-            ));
-        }
         if cfg.max_clones < 2 {
             return Err(FilterSetupError::Config(
                 "max_clones must be at least 2".into(),
@@ -322,13 +317,15 @@ impl<S: SqrtScalar> Filter<S> {
             let v = self.x.vel_w;
             (c, [v.x, v.y, v.z, w.x, w.y, w.z])
         });
-        self.cov.propagate_clone(
-            phi.as_ref(),
-            w_half.as_ref(),
-            q.as_ref(),
-            self.clone_start,
-            td,
-        );
+        self.cov
+            .propagate_clone(
+                phi.as_ref(),
+                w_half.as_ref(),
+                q.as_ref(),
+                self.clone_start,
+                td,
+            )
+            .map_err(|e| BackendError::Fatal(format!("propagation: {e}")))?;
         self.x_fej = (self.x.t_w_i.t, self.x.vel_w);
         self.clones.push_front(CloneState {
             t_ns,
@@ -825,7 +822,13 @@ impl<S: SqrtScalar> Filter<S> {
                 Ok((dx, cond)) => {
                     self.apply(&dx);
                     if self.cfg.record_cond && cond.is_finite() {
-                        self.diag.push_series("cond_f", t_imu, cond);
+                        // SRF: cond(F) of the update (seed 000 Fig. 4, red); SRIF: cond(R) (black)
+                        let key = if self.cfg.update == UpdateKind::Srif {
+                            "cond_r"
+                        } else {
+                            "cond_f"
+                        };
+                        self.diag.push_series(key, t_imu, cond);
                     }
                     self.diag.count("update_rows", m as u64);
                 }

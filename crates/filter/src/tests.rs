@@ -87,8 +87,10 @@ fn check_all<S: SqrtScalar>(kind: UpdateKind) {
         cast::<S>(&q).as_ref(),
         at,
         Some((15, j.map(S::c))),
-    );
-    b.propagate_clone(phi.as_ref(), w.as_ref(), q.as_ref(), at, Some((15, j)));
+    )
+    .unwrap();
+    b.propagate_clone(phi.as_ref(), w.as_ref(), q.as_ref(), at, Some((15, j)))
+        .unwrap();
     assert_eq!(a.dim(), n + 6);
     let e = rel(&a.covariance(), &b.covariance());
     assert!(e < tol::<S>(), "{kind:?} {}: propagation {e:e}", S::NAME);
@@ -188,4 +190,184 @@ fn pqr_equals_llt() {
     assert!(rel(&a.covariance(), &b.covariance()) < 1e-10);
     let dxb64 = Col::<f64>::from_fn(n, |i| dxb[i]);
     assert!(rel_col(&dxa, &dxb64) < 1e-10);
+}
+
+#[test]
+fn srif_equals_ekf_f64() {
+    check_all::<f64>(UpdateKind::Srif);
+}
+
+#[test]
+fn srif_equals_ekf_f32() {
+    check_all::<f32>(UpdateKind::Srif);
+}
+
+/// The SRIF's implicit newest clone through a whole filter cycle: the first clone without
+/// propagation, updates on it, a propagation that makes it explicit (with the time-offset
+/// coupling), a SLAM initialization and the marginalization of that clone, each step against
+/// the EKF.
+fn srif_cycle<S: SqrtScalar>() {
+    let mut g = Lcg(11);
+    let n0 = 15 + 1 + 14;
+    let sig: Vec<f64> = (0..n0).map(|i| 0.02 + 0.04 * (i % 5) as f64).collect();
+    let mut a = Cov::<S>::from_sigmas(&sig, UpdateKind::Srif);
+    let mut b = Cov::<f64>::from_sigmas(&sig, UpdateKind::Ekf);
+    let at = 30;
+    let step = |a: &Cov<S>, b: &Cov<f64>, what: &str| {
+        assert_eq!(a.dim(), b.dim(), "{what}");
+        let e = rel(&a.covariance(), &b.covariance());
+        assert!(e < tol::<S>() * 10.0, "SRIF {} {what}: {e:e}", S::NAME);
+    };
+    let eye = Mat::<f64>::from_fn(15, 15, |i, j| if i == j { 1.0 } else { 0.0 });
+    let zero = Mat::<f64>::zeros(15, 15);
+    let j0 = [0.2, -0.1, 0.3, 0.01, -0.02, 0.03];
+    a.propagate_clone(
+        cast::<S>(&eye).as_ref(),
+        cast::<S>(&zero).as_ref(),
+        cast::<S>(&zero).as_ref(),
+        at,
+        Some((15, j0.map(S::c))),
+    )
+    .unwrap();
+    b.propagate_clone(
+        eye.as_ref(),
+        zero.as_ref(),
+        zero.as_ref(),
+        at,
+        Some((15, j0)),
+    )
+    .unwrap();
+    step(&a, &b, "first clone");
+    let upd = |a: &mut Cov<S>, b: &mut Cov<f64>, g: &mut Lcg, m: usize, what: &str| {
+        let n = b.dim();
+        let h = Mat::<f64>::from_fn(
+            m,
+            n,
+            |i, c| if (c + 2 * i) % 4 != 1 { g.next() } else { 0.0 },
+        );
+        let r = Col::<f64>::from_fn(m, |_| g.next());
+        let (dxa, _) = a
+            .update(
+                cast::<S>(&h).as_ref(),
+                Col::from_fn(m, |i| S::c(r[i])).as_ref(),
+            )
+            .unwrap();
+        let (dxb, _) = b.update(h.as_ref(), r.as_ref()).unwrap();
+        let e = rel_col(&dxa, &dxb);
+        assert!(e < tol::<S>() * 10.0, "SRIF {} {what} δx: {e:e}", S::NAME);
+        let hm = Mat::<f64>::from_fn(4, n, |_, _| g.next());
+        let rm = Col::<f64>::from_fn(4, |_| g.next());
+        let da = a
+            .mahalanobis(
+                cast::<S>(&hm).as_ref(),
+                Col::from_fn(4, |i| S::c(rm[i])).as_ref(),
+            )
+            .unwrap();
+        let db = b.mahalanobis(hm.as_ref(), rm.as_ref()).unwrap();
+        assert!(
+            (da - db).abs() / db < tol::<S>() * 100.0,
+            "{what}: {da} vs {db}"
+        );
+    };
+    upd(&mut a, &mut b, &mut g, 25, "first update");
+    step(&a, &b, "first update");
+    for round in 0..2 {
+        let phi = Mat::<f64>::from_fn(15, 15, |i, j| if i == j { 1.0 } else { 0.05 * g.next() });
+        let w = Mat::<f64>::from_fn(15, 15, |i, j| {
+            if i < j {
+                0.005 * g.next()
+            } else if i == j {
+                0.03
+            } else {
+                0.0
+            }
+        });
+        let q = w.transpose() * &w;
+        let jt = [
+            g.next(),
+            g.next(),
+            g.next(),
+            0.1 * g.next(),
+            0.1 * g.next(),
+            0.1 * g.next(),
+        ];
+        a.propagate_clone(
+            cast::<S>(&phi).as_ref(),
+            cast::<S>(&w).as_ref(),
+            cast::<S>(&q).as_ref(),
+            at,
+            Some((15, jt.map(S::c))),
+        )
+        .unwrap();
+        b.propagate_clone(phi.as_ref(), w.as_ref(), q.as_ref(), at, Some((15, jt)))
+            .unwrap();
+        step(&a, &b, &format!("propagation {round}"));
+        upd(&mut a, &mut b, &mut g, 30, &format!("update {round}"));
+        step(&a, &b, &format!("update {round}"));
+    }
+    // SLAM feature, then drop the oldest clone (explicit) and the feature
+    let n = b.dim();
+    let hx = Mat::<f64>::from_fn(6, n, |_, c| if c < at + 12 { g.next() } else { 0.0 });
+    let hf = Mat::<f64>::from_fn(6, 3, |_, _| g.next());
+    let rs = Col::<f64>::from_fn(6, |_| g.next());
+    let fa = a
+        .append_feature(
+            cast::<S>(&hx).as_ref(),
+            cast::<S>(&hf).as_ref(),
+            Col::from_fn(6, |i| S::c(rs[i])).as_ref(),
+        )
+        .unwrap();
+    let fb = b
+        .append_feature(hx.as_ref(), hf.as_ref(), rs.as_ref())
+        .unwrap();
+    step(&a, &b, "SLAM init");
+    assert!(rel_col(&fa.df, &fb.df) < tol::<S>() * 10.0);
+    let hn = Mat::<f64>::from_fn(fb.h_null.nrows(), n, |i, j| fa.h_null[(i, j)].f64());
+    let e: f64 = (0..hn.nrows())
+        .flat_map(|i| (0..n).map(move |j| (i, j)))
+        .map(|(i, j)| (hn[(i, j)] - fb.h_null[(i, j)]).abs())
+        .fold(0.0, f64::max);
+    assert!(e < tol::<S>() * 100.0, "nullspace rows {e:e}");
+    let drop: Vec<usize> = (at + 12..at + 18).chain(n..n + 3).collect();
+    a.marginalize(&drop);
+    b.marginalize(&drop);
+    step(&a, &b, "marginalization");
+    // dropping the implicit (newest) clone forgets it
+    let drop: Vec<usize> = (at..at + 6).collect();
+    a.marginalize(&drop);
+    b.marginalize(&drop);
+    step(&a, &b, "newest clone dropped");
+}
+
+#[test]
+fn srif_cycle_equals_ekf_f64() {
+    srif_cycle::<f64>();
+}
+
+#[test]
+fn srif_cycle_equals_ekf_f32() {
+    srif_cycle::<f32>();
+}
+
+/// A negative control for the cycle: without the time-offset coupling of the implicit clone the
+/// SRIF and the EKF disagree, so the comparison above can fail.
+#[test]
+fn srif_without_td_coupling_differs() {
+    let sig: Vec<f64> = (0..30).map(|i| 0.02 + 0.04 * (i % 5) as f64).collect();
+    let mut a = Cov::<f64>::from_sigmas(&sig, UpdateKind::Srif);
+    let mut b = Cov::<f64>::from_sigmas(&sig, UpdateKind::Ekf);
+    let eye = Mat::<f64>::from_fn(15, 15, |i, j| if i == j { 1.0 } else { 0.0 });
+    let zero = Mat::<f64>::zeros(15, 15);
+    let j0 = [0.2, -0.1, 0.3, 0.01, -0.02, 0.03];
+    a.propagate_clone(eye.as_ref(), zero.as_ref(), zero.as_ref(), 30, None)
+        .unwrap();
+    b.propagate_clone(
+        eye.as_ref(),
+        zero.as_ref(),
+        zero.as_ref(),
+        30,
+        Some((15, j0)),
+    )
+    .unwrap();
+    assert!(rel(&a.covariance(), &b.covariance()) > 1e-3);
 }

@@ -24,13 +24,32 @@ fn report(name: &str, f: &common::RunFigures) {
 #[test]
 fn simulated_stream_meets_rmse_gate() {
     let dir = simulated_stream(20.0);
-    for kind in [UpdateKind::Pqr, UpdateKind::Llt, UpdateKind::Ekf] {
+    let mut ekf64 = None;
+    for kind in [
+        UpdateKind::Pqr,
+        UpdateKind::Llt,
+        UpdateKind::Ekf,
+        UpdateKind::Srif,
+    ] {
         let cfg = FilterConfig {
             update: kind,
             ..FilterConfig::default()
         };
         let f = common::run_stream::<f64>(dir.path(), cfg.clone(), None, None);
         report(kind.label(), &f);
+        if kind == UpdateKind::Ekf {
+            ekf64 = Some(f.clone());
+        }
+        if kind == UpdateKind::Srif {
+            // the information form is the EKF in exact arithmetic: in f64 the runs agree
+            let e = ekf64.as_ref().expect("EKF ran first");
+            assert!(
+                (f.rmse_m - e.rmse_m).abs() < 1e-6 * e.rmse_m
+                    && (f.rmse_deg - e.rmse_deg).abs() < 1e-6 * e.rmse_deg,
+                "SRIF {f:?} vs EKF {e:?}"
+            );
+            continue;
+        }
         assert!(f.frames > 150, "{}", f.frames);
         assert!(f.rmse_m < 0.15 && f.rmse_deg < 0.5, "{kind:?}: {f:?}");
         if kind != UpdateKind::Ekf {

@@ -157,6 +157,7 @@ pub fn evaluate<S: SqrtScalar>(
     let mut cond: Vec<f64> = d
         .series
         .get("cond_f")
+        .or_else(|| d.series.get("cond_r"))
         .map(|s| s.iter().map(|x| x.1).collect())
         .unwrap_or_default();
     cond.sort_by(|a, b| a.total_cmp(b));

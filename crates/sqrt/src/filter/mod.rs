@@ -32,6 +32,10 @@ pub use propagate::{
 };
 pub use qr::{Pqr, pqr, pqr_apply, staircase_qr_in_place, staircase_qr_scratch};
 pub use slam::{SlamInit, slam_initialize};
+pub use srif::{
+    KeepPose, srif_append_feature, srif_covariance_of, srif_marginalize, srif_propagate,
+    srif_update,
+};
 pub use update::{
     UpdateInfo, cond_diag, cond_exact, hut, hut_into, mahalanobis, mahalanobis_in_place,
     mahalanobis_scratch, srf_update_llt, srf_update_llt_in_place, srf_update_llt_scratch,
