@@ -93,6 +93,10 @@ impl Default for Thinning {
 /// (the previous newest goes if it is off the stride); when more than `cap` are on the stride,
 /// every other one goes and the stride doubles. The first sample is always kept.
 fn push_thinned<T>(v: &mut Vec<T>, th: &mut Thinning, cap: usize, item: T) {
+    if v.capacity() == 0 {
+        // the whole record at once: the per-frame path does not reallocate it later
+        v.reserve_exact(2 * cap + 2);
+    }
     let i = th.pushed;
     if i > 0 && !(i - 1).is_multiple_of(th.stride) {
         v.pop(); // the previous newest, off the stride

@@ -263,6 +263,17 @@ impl<S: Scalar> Camera<S> {
         dispatch!(self, m => m.vector().iter().copied().collect())
     }
 
+    /// [`Camera::params`] without allocating: the first `n_params()` entries, the rest zero.
+    pub fn params_array(&self) -> [S; 8] {
+        let mut out = [S::zero(); 8];
+        dispatch!(self, m => {
+            for (o, &v) in out.iter_mut().zip(m.vector().iter()) {
+                *o = v;
+            }
+        });
+        out
+    }
+
     /// Replaces the intrinsics (no range check; an optimizer's update).
     ///
     /// Panics if `p.len() != self.n_params()` (a programming error, not user data).

@@ -6,15 +6,17 @@
 //!
 //! Measurements are passed whitened (unit noise).
 
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::{Col, ColRef, Mat, MatRef, Par};
 use sqrt::SqrtScalar;
 use sqrt::filter::ekf::{
     ekf_augment_feature, ekf_clone, ekf_marginalize, ekf_propagate, ekf_update_joseph,
 };
 use sqrt::filter::{
-    CloneSource, CloneSpec, FilterError, mahalanobis, marginalize_in_place, marginalize_scratch,
-    propagate_stack, slam_initialize, srf_update_llt, srf_update_pqr,
+    CloneSource, CloneSpec, FilterError, hut_into, mahalanobis_in_place, mahalanobis_scratch,
+    marginalize_in_place, marginalize_scratch, propagate_stack_into, slam_initialize_in_place,
+    slam_initialize_scratch, srf_update_llt_in_place, srf_update_llt_scratch,
+    srf_update_pqr_in_place, srf_update_pqr_scratch, touched_cols,
 };
 
 /// Square-root or covariance form.
@@ -26,6 +28,12 @@ pub(crate) enum Cov<S: SqrtScalar> {
         u: Mat<S>,
         llt: bool,
         work: Vec<[f64; SMALL_ROWS]>,
+        /// The propagation stack, swapped with `u` after its QR (capacity kept).
+        spare: Mat<S>,
+        /// `H Uᵀ` of the χ² gate for more than [`SMALL_ROWS`] rows.
+        hut: Mat<S>,
+        /// Workspace of every kernel, grown to the largest request.
+        buf: GrowBuf,
     },
     /// Dense symmetric `P`.
     Ekf { p: Mat<S> },
@@ -39,12 +47,16 @@ pub(crate) enum Cov<S: SqrtScalar> {
 /// columns are folded onto the IMU pose (and t_d), and it is made a state of its own at the next
 /// propagation, where the process noise separates it from the new IMU pose
 /// ([`sqrt::filter::srif_propagate`] with `keep`). In exact arithmetic this is the EKF.
+/// The implicit newest clone of the SRIF: its column, and the time-offset state with its
+/// coupling `j` (clone = IMU pose + `j·δt_d`).
+type Alias<S> = (usize, Option<(usize, [S; 6])>);
+
 #[derive(Clone, Debug)]
 pub(crate) struct Srif<S: SqrtScalar> {
     /// Upper-triangular square-root information over the explicit states.
     r: Mat<S>,
     /// The implicit newest clone: `(column in the full state, t_d coupling)`.
-    alias: Option<(usize, Option<(usize, [S; 6])>)>,
+    alias: Option<Alias<S>>,
     /// `P` of the explicit states (f64), computed on demand for the χ² gate.
     p: Option<Mat<f64>>,
 }
@@ -117,6 +129,40 @@ impl<S: SqrtScalar> Srif<S> {
     }
 }
 
+/// A kernel workspace that only grows: no allocation once it has seen the largest request.
+#[derive(Default)]
+pub(crate) struct GrowBuf {
+    buf: Option<MemBuffer>,
+    bytes: usize,
+    align: usize,
+}
+
+impl GrowBuf {
+    /// A stack of at least `req` (reallocated, with 50 % headroom, only when `req` is larger).
+    pub fn stack(&mut self, req: StackReq) -> &mut MemStack {
+        if self.buf.is_none() || req.size_bytes() > self.bytes || req.align_bytes() > self.align {
+            let req = req.or(StackReq::new::<u8>(self.bytes + self.bytes / 2));
+            self.bytes = req.size_bytes();
+            self.align = req.align_bytes();
+            self.buf = Some(MemBuffer::new(req));
+        }
+        MemStack::new(self.buf.as_mut().expect("just set"))
+    }
+}
+
+impl Clone for GrowBuf {
+    /// A fresh, empty workspace (contents are scratch).
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for GrowBuf {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "GrowBuf({} bytes)", self.bytes)
+    }
+}
+
 /// A feature appended by [`Cov::append_feature`].
 pub(crate) struct Appended<S: SqrtScalar> {
     pub df: Col<S>,
@@ -153,7 +199,28 @@ impl<S: SqrtScalar> Cov<S> {
                 u: Mat::from_fn(n, n, |i, j| if i == j { S::c(sig[i]) } else { S::c(0.0) }),
                 llt: k == crate::UpdateKind::Llt,
                 work: Vec::new(),
+                spare: Mat::new(),
+                hut: Mat::new(),
+                buf: GrowBuf::default(),
             },
+        }
+    }
+
+    /// Reserves room for `n` states and `m` update rows, so that the square-root form's
+    /// per-frame operations do not allocate (the baselines allocate).
+    pub fn reserve(&mut self, n: usize, m: usize) {
+        if let Cov::Srf {
+            u, spare, hut, buf, ..
+        } = self
+        {
+            u.reserve(n + 15, n + 15);
+            spare.reserve(n + 15, n + 15);
+            hut.reserve(m.min(4 * n), n);
+            let _ = buf.stack(StackReq::any_of(&[
+                marginalize_scratch::<S>(n + 15, n + 6, Par::Seq),
+                srf_update_pqr_scratch::<S>(n, m, Par::Seq),
+                srf_update_llt_scratch::<S>(n, m, Par::Seq),
+            ]));
         }
     }
 
@@ -178,13 +245,14 @@ impl<S: SqrtScalar> Cov<S> {
         td: Option<(usize, [S; 6])>,
     ) -> Result<(), FilterError> {
         match self {
-            Cov::Srf { u, .. } => {
+            Cov::Srf { u, spare, buf, .. } => {
                 let spec = CloneSpec {
                     src: 0..6,
                     at,
                     source: CloneSource::Propagated,
                 };
-                let mut a = propagate_stack(u.as_ref(), phi, w_half, Some(&spec));
+                let a = spare;
+                propagate_stack_into(a, u.as_ref(), phi, w_half, Some(&spec));
                 if let Some((c, j)) = td {
                     debug_assert!(c < at);
                     for (k, &jk) in j.iter().enumerate() {
@@ -195,9 +263,9 @@ impl<S: SqrtScalar> Cov<S> {
                     }
                 }
                 let (r, c) = a.shape();
-                let mut buf = MemBuffer::new(marginalize_scratch::<S>(r, c, Par::Seq));
-                marginalize_in_place(&mut a, &[], Par::Seq, MemStack::new(&mut buf));
-                *u = a;
+                let st = buf.stack(marginalize_scratch::<S>(r, c, Par::Seq));
+                marginalize_in_place(a, &[], Par::Seq, st);
+                std::mem::swap(u, a);
             }
             Cov::Ekf { p } => {
                 ekf_propagate(p, phi, q);
@@ -252,10 +320,10 @@ impl<S: SqrtScalar> Cov<S> {
             return;
         }
         match self {
-            Cov::Srf { u, .. } => {
+            Cov::Srf { u, buf, .. } => {
                 let (r, c) = u.shape();
-                let mut buf = MemBuffer::new(marginalize_scratch::<S>(r, c, Par::Seq));
-                marginalize_in_place(u, drop, Par::Seq, MemStack::new(&mut buf));
+                let st = buf.stack(marginalize_scratch::<S>(r, c, Par::Seq));
+                marginalize_in_place(u, drop, Par::Seq, st);
             }
             Cov::Ekf { p } => *p = ekf_marginalize(p.as_ref(), drop),
             Cov::Srif(f) => {
@@ -282,27 +350,52 @@ impl<S: SqrtScalar> Cov<S> {
         }
     }
 
-    /// The batched update with whitened `(H, r)`; returns `δx` and cond(F) (SRF) or NaN.
+    /// The batched update with whitened `(H, r)`; returns `δx` and cond(F) (SRF), cond(R)
+    /// (SRIF) or NaN (EKF).
+    #[cfg(test)]
     pub fn update(
         &mut self,
         h: MatRef<'_, S>,
         r: ColRef<'_, S>,
     ) -> Result<(Col<S>, f64), FilterError> {
+        let mut dx = Col::zeros(0);
+        let c = self.update_into(h, r, &mut dx)?;
+        Ok((dx, c))
+    }
+
+    /// [`Cov::update`] writing `δx` into `dx` (resized; the SRF allocates nothing once warm).
+    pub fn update_into(
+        &mut self,
+        h: MatRef<'_, S>,
+        r: ColRef<'_, S>,
+        dx: &mut Col<S>,
+    ) -> Result<f64, FilterError> {
+        let n = self.dim();
+        dx.resize_with(n, |_| S::c(0.0));
+        dx.fill(S::c(0.0));
+        let put = |dx: &mut Col<S>, v: Col<S>| dx.copy_from(&v);
         match self {
-            Cov::Srf { u, llt, .. } => {
-                let (dx, info) = if *llt {
-                    srf_update_llt(u, h, r)?
+            Cov::Srf { u, llt, buf, .. } => {
+                let m = h.nrows();
+                let info = if *llt {
+                    let st = buf.stack(srf_update_llt_scratch::<S>(n, m, Par::Seq));
+                    srf_update_llt_in_place(u.as_mut(), h, r, dx.as_mut(), Par::Seq, st)?
                 } else {
-                    srf_update_pqr(u, h, r)?
+                    let st = buf.stack(srf_update_pqr_scratch::<S>(n, m, Par::Seq));
+                    srf_update_pqr_in_place(u.as_mut(), h, r, dx.as_mut(), Par::Seq, st)?
                 };
-                Ok((dx, info.cond_f))
+                Ok(info.cond_f)
             }
-            Cov::Ekf { p } => Ok((ekf_update_joseph(p, h, r)?, f64::NAN)),
+            Cov::Ekf { p } => {
+                put(dx, ekf_update_joseph(p, h, r)?);
+                Ok(f64::NAN)
+            }
             Cov::Srif(f) => {
                 let hi = f.fold(h);
-                let (dx, info) = sqrt::filter::srif_update(&mut f.r, hi.as_ref(), r)?;
+                let (d, info) = sqrt::filter::srif_update(&mut f.r, hi.as_ref(), r)?;
                 f.p = None;
-                Ok((f.unfold(dx), info.cond_f))
+                put(dx, f.unfold(d));
+                Ok(info.cond_f)
             }
         }
     }
@@ -310,9 +403,16 @@ impl<S: SqrtScalar> Cov<S> {
     /// Mahalanobis distance `rᵀ(HPHᵀ + I)⁻¹r` of whitened `(H, r)` (seed 000 eq. 28).
     pub fn mahalanobis(&mut self, h: MatRef<'_, S>, r: ColRef<'_, S>) -> Result<f64, FilterError> {
         match self {
-            Cov::Srf { u, work, .. } => {
-                if h.nrows() > SMALL_ROWS {
-                    return Ok(mahalanobis(h, u.as_ref(), r)?.f64());
+            Cov::Srf {
+                u, work, hut, buf, ..
+            } => {
+                let m = h.nrows();
+                if m > SMALL_ROWS {
+                    let k = touched_cols(h);
+                    hut.resize_with(m, k, |_, _| S::c(0.0));
+                    hut_into(hut.as_mut(), h.subcols(0, k), u.as_ref(), Par::Seq);
+                    let st = buf.stack(mahalanobis_scratch::<S>(m, Par::Seq));
+                    return Ok(mahalanobis_in_place(hut.as_ref(), r, Par::Seq, st)?.f64());
                 }
                 small_mahalanobis(u.as_ref(), h, r, work)
             }
@@ -356,6 +456,41 @@ impl<S: SqrtScalar> Cov<S> {
         }
     }
 
+    /// [`Cov::append_feature`] on the caller's buffers: returns `df`, and leaves the nullspace
+    /// rows in rows `0..m − p` of `hx` and `r` (`hf` is overwritten). The square-root form
+    /// allocates nothing once `U` has room for the feature ([`slam_initialize_in_place`]).
+    pub fn append_feature_in_place(
+        &mut self,
+        hx: &mut Mat<S>,
+        hf: &mut Mat<S>,
+        r: &mut Col<S>,
+    ) -> Result<[S; 3], FilterError> {
+        let (m, p) = hf.shape();
+        assert_eq!(p, 3, "features are 3-D");
+        let n = hx.ncols();
+        let mut df = [S::c(0.0); 3];
+        if let Cov::Srf { u, buf, .. } = self {
+            let st = buf.stack(slam_initialize_scratch::<S>(n, m, p));
+            let mut dfc = [S::c(0.0); 3];
+            {
+                let dcol = faer::col::ColMut::from_slice_mut(&mut dfc);
+                slam_initialize_in_place(u, hx.as_mut(), hf.as_mut(), r.as_mut(), dcol, st)?;
+            }
+            return Ok(dfc);
+        }
+        let a = self.append_feature(hx.as_ref(), hf.as_ref(), r.as_ref())?;
+        for (k, v) in df.iter_mut().enumerate() {
+            *v = a.df[k];
+        }
+        hx.as_mut()
+            .submatrix_mut(0, 0, m - p, n)
+            .copy_from(a.h_null.as_ref());
+        r.as_mut()
+            .subrows_mut(0, m - p)
+            .copy_from(a.r_null.as_ref());
+        Ok(df)
+    }
+
     /// Appends a feature of `p` states last from whitened `r = H_x δx + H_f δf + n`
     /// (seed 000 eqs. 24–27 / OpenVINS `initialize_invertible`).
     pub fn append_feature(
@@ -364,16 +499,20 @@ impl<S: SqrtScalar> Cov<S> {
         hf: MatRef<'_, S>,
         r: ColRef<'_, S>,
     ) -> Result<Appended<S>, FilterError> {
+        if matches!(self, Cov::Srf { .. }) {
+            // the production path ([`Cov::append_feature_in_place`]) on copies
+            let (m, p) = hf.shape();
+            let n = hx.ncols();
+            let (mut hx2, mut hf2, mut r2) = (hx.to_owned(), hf.to_owned(), r.to_owned());
+            let df = self.append_feature_in_place(&mut hx2, &mut hf2, &mut r2)?;
+            return Ok(Appended {
+                df: Col::from_fn(p, |k| df[k]),
+                h_null: hx2.as_ref().submatrix(0, 0, m - p, n).to_owned(),
+                r_null: r2.as_ref().subrows(0, m - p).to_owned(),
+            });
+        }
         match self {
-            Cov::Srf { u, .. } => {
-                let s = slam_initialize(u.as_ref(), hx, hf, r)?;
-                *u = s.u;
-                Ok(Appended {
-                    df: s.df,
-                    h_null: s.h_null,
-                    r_null: s.r_null,
-                })
-            }
+            Cov::Srf { .. } => unreachable!("handled above"),
             Cov::Ekf { p } => {
                 let (pa, df, h_null, r_null) = ekf_augment_feature(p.as_ref(), hx, hf, r)?;
                 *p = pa;
@@ -421,6 +560,39 @@ impl<S: SqrtScalar> Cov<S> {
                     for (b, ob) in oa.iter_mut().enumerate() {
                         *ob = pk[(a, b)];
                     }
+                }
+            }
+        }
+        out
+    }
+
+    /// Marginal covariance of the 6 states at `c0` (f64), without allocating in the
+    /// square-root and covariance forms (the pose covariance of every estimate).
+    pub fn marginal6(&self, c0: usize) -> [[f64; 6]; 6] {
+        let mut out = [[0.0; 6]; 6];
+        match self {
+            Cov::Srf { u, .. } => {
+                let rows = (c0 + 6).min(u.nrows());
+                for (a, oa) in out.iter_mut().enumerate() {
+                    for (b, ob) in oa.iter_mut().enumerate() {
+                        let mut s = 0.0;
+                        for i in 0..rows {
+                            s += u[(i, c0 + a)].f64() * u[(i, c0 + b)].f64();
+                        }
+                        *ob = s;
+                    }
+                }
+            }
+            Cov::Ekf { p } => {
+                for (a, oa) in out.iter_mut().enumerate() {
+                    for (b, ob) in oa.iter_mut().enumerate() {
+                        *ob = p[(c0 + a, c0 + b)].f64();
+                    }
+                }
+            }
+            Cov::Srif(_) => {
+                for (oa, ma) in out.iter_mut().zip(self.marginal(c0, 6)) {
+                    oa.copy_from_slice(&ma);
                 }
             }
         }

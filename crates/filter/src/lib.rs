@@ -58,6 +58,9 @@ struct CamState<S: Scalar> {
     t_i_c: SE3<S>,
     extr_col: Option<usize>,
     intr_col: Option<usize>,
+    /// Series names of its calibration estimate: `t_i_c.{x,y,z}_m`, `r_i_c.{x,y,z}_rad`,
+    /// `intr{k}` (made once: the per-frame path does not format strings).
+    keys: Vec<String>,
 }
 
 /// A stochastic clone: the IMU pose at a frame's IMU time.
@@ -87,10 +90,124 @@ struct SlamFeature<S: Scalar> {
     fails: u32,
 }
 
-/// Rows of one feature, whitened, over the full state width.
-struct Rows<S: SqrtScalar> {
-    h: Mat<S>,
+/// Per-frame buffers, kept between frames so that the square-root filter's frame allocates
+/// nothing once the window is full (capacities only grow): the feature bookkeeping, one
+/// feature's rows, the stacked update rows and `δx`.
+struct Work<S: SqrtScalar> {
+    slam_ids: HashMap<u64, usize>,
+    seen: HashSet<u64>,
+    slam_obs: Vec<(usize, Obs)>,
+    lost: Vec<(usize, u64)>,
+    marg: Vec<(usize, u64)>,
+    maxtrack: Vec<(usize, u64)>,
+    msckf: Vec<(usize, u64)>,
+    slam_new: Vec<u64>,
+    slam_seen: Vec<bool>,
+    drop: Vec<usize>,
+    empty: Vec<u64>,
+    /// Observation vectors of finished tracks, reused by new ones.
+    pool: Vec<Vec<Obs>>,
+    /// One feature's whitened `[H_x | H_f | r]`, and a copy for SLAM initialization's χ².
+    hx: Mat<S>,
+    hf: Mat<S>,
     r: Col<S>,
+    hx2: Mat<S>,
+    hf2: Mat<S>,
+    r2: Col<S>,
+    cols: Vec<usize>,
+    v: Vec<S>,
+    /// The stacked rows of the batched update (`m` used; the width is the largest state).
+    h: Mat<S>,
+    hr: Col<S>,
+    m: usize,
+    dx: Col<S>,
+    phi: Mat<S>,
+    w: Mat<S>,
+    q: Mat<S>,
+}
+
+impl<S: SqrtScalar> Default for Work<S> {
+    fn default() -> Self {
+        Self {
+            slam_ids: HashMap::new(),
+            seen: HashSet::new(),
+            slam_obs: Vec::new(),
+            lost: Vec::new(),
+            marg: Vec::new(),
+            maxtrack: Vec::new(),
+            msckf: Vec::new(),
+            slam_new: Vec::new(),
+            slam_seen: Vec::new(),
+            drop: Vec::new(),
+            empty: Vec::new(),
+            pool: Vec::new(),
+            hx: Mat::new(),
+            hf: Mat::new(),
+            r: Col::zeros(0),
+            hx2: Mat::new(),
+            hf2: Mat::new(),
+            r2: Col::zeros(0),
+            cols: Vec::new(),
+            v: Vec::new(),
+            h: Mat::new(),
+            hr: Col::zeros(0),
+            m: 0,
+            dx: Col::zeros(0),
+            // empty: `Default` is what `mem::take` leaves behind each frame (no allocation);
+            // the filter sizes these once
+            phi: Mat::new(),
+            w: Mat::new(),
+            q: Mat::new(),
+        }
+    }
+}
+
+impl<S: SqrtScalar> Work<S> {
+    /// Appends whitened rows `(h, r)` (over the first `h.ncols()` states) to the update rows
+    /// `(hs, rs)` of which `m` are used (fields of a `Work`, passed apart so that the source
+    /// may be another of its buffers).
+    fn push_rows(
+        hs: &mut Mat<S>,
+        rs: &mut Col<S>,
+        m: &mut usize,
+        h: faer::MatRef<'_, S>,
+        r: faer::ColRef<'_, S>,
+    ) {
+        let (mb, nb) = h.shape();
+        let width = hs.ncols().max(nb);
+        let m0 = *m;
+        hs.resize_with(m0 + mb, width, |_, _| S::zero());
+        rs.resize_with(m0 + mb, |_| S::zero());
+        hs.as_mut().submatrix_mut(m0, 0, mb, nb).copy_from(h);
+        rs.as_mut().subrows_mut(m0, mb).copy_from(r);
+        *m = m0 + mb;
+    }
+
+    /// Starts the rows of a new update, `width` states wide.
+    fn clear_rows(&mut self, width: usize) {
+        self.m = 0;
+        self.h.truncate(0, self.h.ncols());
+        self.h
+            .resize_with(0, width.max(self.h.ncols()), |_, _| S::zero());
+        self.hr.truncate(0);
+    }
+
+    /// A fresh (or recycled) observation vector.
+    fn new_track(pool: &mut Vec<Vec<Obs>>) -> Vec<Obs> {
+        pool.pop().unwrap_or_default()
+    }
+}
+
+/// Copies a 15 × 15 nalgebra matrix into `dst`.
+fn copy15<S: Scalar + faer::traits::ComplexField>(
+    dst: &mut Mat<S>,
+    m: &nalgebra::SMatrix<S, 15, 15>,
+) {
+    for j in 0..15 {
+        for i in 0..15 {
+            dst[(i, j)] = m[(i, j)];
+        }
+    }
 }
 
 /// The SR-VINS filter back end over precision `S`.
@@ -116,6 +233,9 @@ pub struct Filter<S: SqrtScalar> {
     cov: Cov<S>,
     tracks: HashMap<u64, Vec<Obs>>,
     frames: u64,
+    work: Work<S>,
+    /// Largest state dimension (full window, all SLAM features).
+    n_max: usize,
     /// Prior standard deviations of the error state without clones ([`Backend::reset`]).
     sigma0: Vec<f64>,
 }
@@ -123,10 +243,6 @@ pub struct Filter<S: SqrtScalar> {
 /// Column `c` of an owned (column-major) matrix as a slice.
 fn col_slice<S: SqrtScalar>(a: &mut Mat<S>, c: usize) -> &mut [S] {
     a.col_mut(c).try_as_col_major_mut().unwrap().as_slice_mut()
-}
-
-fn to_mat<S: Scalar>(m: &nalgebra::SMatrix<S, 15, 15>) -> Mat<S> {
-    Mat::from_fn(15, 15, |i, j| m[(i, j)])
 }
 
 impl<S: SqrtScalar> Filter<S> {
@@ -189,15 +305,43 @@ impl<S: SqrtScalar> Filter<S> {
                 }
                 at
             });
+            let i = cams.len();
+            let mut keys: Vec<String> = Vec::new();
+            for name in ["x", "y", "z"] {
+                keys.push(format!("calib.cam{i}.t_i_c.{name}_m"));
+            }
+            for name in ["x", "y", "z"] {
+                keys.push(format!("calib.cam{i}.r_i_c.{name}_rad"));
+            }
+            keys.extend((0..np).map(|k| format!("calib.cam{i}.intr{k}")));
             cams.push(CamState {
                 cam: c.camera.cast(),
                 t_i_c: c.t_i_c.cast(),
                 extr_col,
                 intr_col,
+                keys,
             });
         }
         let clone_start = sig.len();
-        let cov = Cov::from_sigmas(&sig, cfg.update);
+        let mut cov = Cov::from_sigmas(&sig, cfg.update);
+        // the full window plus one clone, every SLAM feature; rows: every MSCKF and SLAM
+        // initialization track over all clones and cameras, and the SLAM re-observations
+        let n_max = clone_start + 6 * (cfg.max_clones + 1) + 3 * cfg.max_slam;
+        let nc = rig.cameras.len();
+        let track_rows = 2 * nc * (cfg.max_clones + 1);
+        let m_max =
+            (cfg.max_msckf_in_update + cfg.max_slam_in_update) * track_rows + 2 * nc * cfg.max_slam;
+        cov.reserve(n_max, m_max);
+        let mut work = Work {
+            phi: Mat::zeros(15, 15),
+            w: Mat::zeros(15, 15),
+            q: Mat::zeros(15, 15),
+            ..Work::default()
+        };
+        work.h.reserve(m_max, n_max);
+        work.hr.reserve(m_max);
+        work.hx.reserve(track_rows, n_max);
+        work.hx2.reserve(track_rows, n_max);
         Ok(Self {
             sigma0: sig,
             noise: imu.noise,
@@ -219,6 +363,8 @@ impl<S: SqrtScalar> Filter<S> {
             cov,
             tracks: HashMap::new(),
             frames: 0,
+            work,
+            n_max,
         })
     }
 
@@ -275,7 +421,7 @@ impl<S: SqrtScalar> Filter<S> {
     /// Propagates the IMU state to `t_ns` and clones it (seed 000 eq. 18).
     fn propagate_and_clone(&mut self, t_ns: i64) -> Result<(), BackendError> {
         let ni = 15;
-        let (phi, w_half, q) = if t_ns > self.x.t_ns {
+        if t_ns > self.x.t_ns {
             let pre = Preintegration::integrate(
                 &self.imu_buf,
                 self.x.t_ns,
@@ -306,11 +452,17 @@ impl<S: SqrtScalar> Filter<S> {
                     .copy_from(&(-SO3::hat(&dv)));
             }
             self.x = xj;
-            (to_mat(&tr.phi), to_mat(&w), to_mat(&tr.q))
+            copy15(&mut self.work.phi, &tr.phi);
+            copy15(&mut self.work.w, &w);
+            copy15(&mut self.work.q, &tr.q);
         } else {
-            let id = Mat::<S>::from_fn(ni, ni, |i, j| if i == j { S::one() } else { S::zero() });
-            (id, Mat::zeros(ni, ni), Mat::zeros(ni, ni))
-        };
+            let id = nalgebra::SMatrix::<S, 15, 15>::identity();
+            copy15(&mut self.work.phi, &id);
+            self.work.w.fill(S::zero());
+            self.work.q.fill(S::zero());
+        }
+        let (phi, w_half, q) = (&self.work.phi, &self.work.w, &self.work.q);
+        debug_assert_eq!(phi.nrows(), ni);
         let td = self.td_col.map(|c| {
             // d pose(t_cam + t_d)/d t_d = [v_w; R(ω − bg)]
             let w = self.x.t_w_i.r.act(&(self.gyro_at(t_ns) - self.x.bias_gyro));
@@ -343,17 +495,18 @@ impl<S: SqrtScalar> Filter<S> {
     /// Triangulates a global point from `obs` (f64): linear ray intersection, then
     /// Gauss–Newton on the reprojection error.
     fn triangulate(&self, obs: &[Obs]) -> Option<Vector3<f64>> {
-        let mut rays = Vec::with_capacity(obs.len());
-        for o in obs {
+        // the camera pose and unit ray of one observation
+        let ray = |o: &Obs| -> Option<(SE3<f64>, Vector3<f64>)> {
             let k = self.clone_index(o.t_ns)?;
             let c = &self.cams[o.cam];
             let t_w_c: SE3<f64> = (self.clones[k].pose * c.t_i_c).cast();
             let b = c.cam.cast::<f64>().unproject(&o.uv)?;
-            rays.push((t_w_c, t_w_c.r.act(&b).normalize()));
-        }
+            Some((t_w_c, t_w_c.r.act(&b).normalize()))
+        };
         let mut a = Matrix3::<f64>::zeros();
         let mut rhs = Vector3::<f64>::zeros();
-        for (t, d) in &rays {
+        for o in obs {
+            let (t, d) = ray(o)?;
             let m = Matrix3::identity() - d * d.transpose();
             a += m;
             rhs += m * t.t;
@@ -388,7 +541,8 @@ impl<S: SqrtScalar> Filter<S> {
             }
         }
         // depth checks
-        for (t, _) in &rays {
+        for o in obs {
+            let (t, _) = ray(o)?;
             let pc = t.inverse().act(&p);
             if !(pc.z > self.cfg.min_depth_m && pc.z < self.cfg.max_depth_m) {
                 return None;
@@ -398,19 +552,28 @@ impl<S: SqrtScalar> Filter<S> {
     }
 
     /// Whitened stacked rows `[H_x | H_f | r]` of the observations `obs` of a point `p_w`
-    /// (feature columns returned separately, 3 wide). `r` is the innovation `z − π`.
+    /// (feature columns separately, 3 wide) into `hx` (2N × n), `hf`, `r` (resized, no
+    /// allocation once large enough). `r` is the innovation `z − π`. `None`: a clone is
+    /// missing or a projection is invalid.
+    #[allow(clippy::too_many_arguments)]
     fn feature_rows(
         &self,
         obs: &[Obs],
         p_w: &Vector3<S>,
         p_fej: &Vector3<S>,
         n: usize,
-    ) -> Option<(Mat<S>, Mat<S>, Col<S>)> {
+        hx: &mut Mat<S>,
+        hf: &mut Mat<S>,
+        r: &mut Col<S>,
+    ) -> Option<()> {
         let m = 2 * obs.len();
         let w = S::c(1.0 / self.cfg.sigma_px);
-        let mut hx = Mat::<S>::zeros(m, n);
-        let mut hf = Mat::<S>::zeros(m, 3);
-        let mut r = Col::<S>::zeros(m);
+        hx.resize_with(m, n, |_, _| S::zero());
+        hx.fill(S::zero());
+        hf.resize_with(m, 3, |_, _| S::zero());
+        hf.fill(S::zero());
+        r.resize_with(m, |_| S::zero());
+        r.fill(S::zero());
         for (o_i, o) in obs.iter().enumerate() {
             let k = self.clone_index(o.t_ns)?;
             let c = &self.cams[o.cam];
@@ -445,22 +608,24 @@ impl<S: SqrtScalar> Filter<S> {
                 }
             }
         }
-        Some((hx, hf, r))
+        Some(())
     }
 
-    /// Left-nullspace projection of `H_f` (m × 3) applied to `[H_x | r]` by three Householder
-    /// reflections (seed 000 eq. 22); returns the last m − 3 rows. Only the nonzero columns of
-    /// `H_x` (the observing clones and the calibration) are reflected: zero columns stay zero.
-    fn nullspace_project(hx: Mat<S>, hf: Mat<S>, r: Col<S>) -> Rows<S> {
+    /// Left-nullspace projection of `H_f` (m × 3) applied to `[H_x | r]` in place by three
+    /// Householder reflections (seed 000 eq. 22): the projected rows are rows `3..m` of `hx`
+    /// and `r`. Only the nonzero columns of `H_x` (the observing clones and the calibration)
+    /// are reflected: zero columns stay zero. `cols` and `v` are scratch.
+    fn nullspace_project(
+        hx: &mut Mat<S>,
+        hf: &mut Mat<S>,
+        r: &mut Col<S>,
+        cols: &mut Vec<usize>,
+        v: &mut Vec<S>,
+    ) {
         let (m, n) = hx.shape();
-        let mut hf = hf;
-        let mut hx = hx;
-        let mut r = r;
         let z = S::zero();
-        let cols: Vec<usize> = (0..n)
-            .filter(|&c| hx.col(c).iter().any(|&v| v != z))
-            .collect();
-        let mut v: Vec<S> = Vec::with_capacity(m);
+        cols.clear();
+        cols.extend((0..n).filter(|&c| hx.col(c).iter().any(|&x| x != z)));
         // `s ← β vᵀ x[j..]`, `x[j..] −= s v` on a contiguous column `x` (skipped when `s = 0`)
         let reflect = |x: &mut [S], v: &[S], j: usize, beta: S, skip_zero: bool| {
             let x = &mut x[j..];
@@ -495,32 +660,24 @@ impl<S: SqrtScalar> Filter<S> {
             }
             let beta = S::c(2.0) / vv;
             for c in j..3 {
-                reflect(col_slice(&mut hf, c), &v, j, beta, false);
+                reflect(col_slice(hf, c), v, j, beta, false);
             }
-            for &c in &cols {
-                reflect(col_slice(&mut hx, c), &v, j, beta, true);
+            for &c in cols.iter() {
+                reflect(col_slice(hx, c), v, j, beta, true);
             }
             reflect(
                 r.as_mut().try_as_col_major_mut().unwrap().as_slice_mut(),
-                &v,
+                v,
                 j,
                 beta,
                 false,
             );
         }
-        let mut h = Mat::<S>::zeros(m - 3, n);
-        for &c in &cols {
-            h.col_mut(c).copy_from(hx.col(c).subrows(3, m - 3));
-        }
-        Rows {
-            h,
-            r: Col::from_fn(m - 3, |i| r[i + 3]),
-        }
     }
 
     /// χ² gate of whitened rows (dof = rows, unless given).
-    fn chi2_ok(&mut self, rows: &Rows<S>, dof: usize) -> bool {
-        match self.cov.mahalanobis(rows.h.as_ref(), rows.r.as_ref()) {
+    fn chi2_ok(&mut self, h: faer::MatRef<'_, S>, r: faer::ColRef<'_, S>, dof: usize) -> bool {
+        match self.cov.mahalanobis(h, r) {
             Ok(d) => d <= self.cfg.chi2_multiplier * chi2_95(dof),
             Err(_) => false,
         }
@@ -543,11 +700,12 @@ impl<S: SqrtScalar> Filter<S> {
                 cam.t_i_c = SE3::new(SO3::exp(&dphi) * cam.t_i_c.r, cam.t_i_c.t + dp);
             }
             if let Some(ic) = cam.intr_col {
-                let mut p = cam.cam.params();
-                for (k, v) in p.iter_mut().enumerate() {
+                let np = cam.cam.n_params();
+                let mut p = cam.cam.params_array();
+                for (k, v) in p.iter_mut().enumerate().take(np) {
                     *v += dx[ic + k];
                 }
-                cam.cam.set_params(&p);
+                cam.cam.set_params(&p[..np]);
             }
         }
         for (k, c) in self.clones.iter_mut().enumerate() {
@@ -565,17 +723,10 @@ impl<S: SqrtScalar> Filter<S> {
     }
 
     fn estimate(&self, t_ns: i64) -> Estimate<S> {
-        let m = self.cov.marginal(0, 6);
-        let mut pc = [[0.0; 6]; 6];
-        for a in 0..6 {
-            for b in 0..6 {
-                pc[a][b] = m[a][b];
-            }
-        }
         Estimate {
             t_ns,
             state: NavState { t_ns, ..self.x },
-            pose_cov: Some(Box::new(pc)),
+            pose_cov: Some(Box::new(self.cov.marginal6(0))),
         }
     }
 
@@ -584,27 +735,18 @@ impl<S: SqrtScalar> Filter<S> {
             let v = self.td.f64() * 1e3;
             self.diag.push_series("calib.time_offset_ms", t_ns, v);
         }
-        for i in 0..self.cams.len() {
-            let c = &self.cams[i];
-            let (t, r, p) = (
-                c.t_i_c.t.map(|v| v.f64()),
-                c.t_i_c.r.cast::<f64>().log(),
-                self.intrinsics(i),
-            );
-            let has_e = c.extr_col.is_some();
-            let has_i = c.intr_col.is_some();
-            if has_e {
-                for (a, name) in ["x", "y", "z"].iter().enumerate() {
-                    self.diag
-                        .push_series(&format!("calib.cam{i}.t_i_c.{name}_m"), t_ns, t[a]);
-                    self.diag
-                        .push_series(&format!("calib.cam{i}.r_i_c.{name}_rad"), t_ns, r[a]);
+        for c in &self.cams {
+            let (t, r) = (c.t_i_c.t.map(|v| v.f64()), c.t_i_c.r.cast::<f64>().log());
+            if c.extr_col.is_some() {
+                for a in 0..3 {
+                    self.diag.push_series(&c.keys[a], t_ns, t[a]);
+                    self.diag.push_series(&c.keys[3 + a], t_ns, r[a]);
                 }
             }
-            if has_i {
-                for (k, v) in p.iter().enumerate() {
-                    self.diag
-                        .push_series(&format!("calib.cam{i}.intr{k}"), t_ns, *v);
+            if c.intr_col.is_some() {
+                let p = c.cam.params_array();
+                for (key, v) in c.keys[6..].iter().zip(p) {
+                    self.diag.push_series(key, t_ns, v.f64());
                 }
             }
         }
@@ -615,16 +757,27 @@ impl<S: SqrtScalar> Filter<S> {
         let mut clock = StageClock::start();
         self.propagate_and_clone(t_imu)?;
         clock.lap(&mut self.diag, "propagation");
+        let mut w = std::mem::take(&mut self.work);
+        self.process_features(frame, t_imu, &mut clock, &mut w);
+        self.work = w;
+        Ok(())
+    }
 
+    /// Algorithm 1 after the propagation: feature selection, MSCKF and SLAM rows, SLAM
+    /// initialization, the batched update and the marginalization, with the buffers `w`.
+    fn process_features(
+        &mut self,
+        frame: &FeatureFrame,
+        t_imu: i64,
+        clock: &mut StageClock,
+        w: &mut Work<S>,
+    ) {
         // observations of this frame: SLAM re-observations and tracks
-        let slam_ids: HashMap<u64, usize> = self
-            .slam
-            .iter()
-            .enumerate()
-            .map(|(j, f)| (f.id, j))
-            .collect();
-        let mut seen: HashSet<u64> = HashSet::new();
-        let mut slam_obs: Vec<(usize, Obs)> = Vec::new();
+        w.slam_ids.clear();
+        w.slam_ids
+            .extend(self.slam.iter().enumerate().map(|(j, f)| (f.id, j)));
+        w.seen.clear();
+        w.slam_obs.clear();
         for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
             for o in obs {
                 let ob = Obs {
@@ -632,11 +785,14 @@ impl<S: SqrtScalar> Filter<S> {
                     cam: ci,
                     uv: Vector2::new(o.uv[0], o.uv[1]),
                 };
-                seen.insert(o.id);
-                if let Some(&j) = slam_ids.get(&o.id) {
-                    slam_obs.push((j, ob));
+                w.seen.insert(o.id);
+                if let Some(&j) = w.slam_ids.get(&o.id) {
+                    w.slam_obs.push((j, ob));
                 } else {
-                    self.tracks.entry(o.id).or_default().push(ob);
+                    self.tracks
+                        .entry(o.id)
+                        .or_insert_with(|| Work::<S>::new_track(&mut w.pool))
+                        .push(ob);
                 }
             }
         }
@@ -644,63 +800,83 @@ impl<S: SqrtScalar> Filter<S> {
         // feature selection (OpenVINS): lost, seen at the oldest clone, max tracks
         let full = self.clones.len() > self.cfg.max_clones;
         let t_oldest = self.clones.back().map(|c| c.t_ns).unwrap_or(i64::MIN);
-        let mut lost = Vec::new();
-        let mut marg = Vec::new();
-        let mut maxtrack = Vec::new();
+        w.lost.clear();
+        w.marg.clear();
+        w.maxtrack.clear();
         for (&id, obs) in &self.tracks {
             let n_clones = obs.len();
-            if !seen.contains(&id) {
-                lost.push((n_clones, id));
+            if !w.seen.contains(&id) {
+                w.lost.push((n_clones, id));
             } else if n_clones > self.cfg.max_clones {
-                maxtrack.push((n_clones, id));
+                w.maxtrack.push((n_clones, id));
             } else if full && obs.iter().any(|o| o.t_ns == t_oldest) {
-                marg.push((n_clones, id));
+                w.marg.push((n_clones, id));
             }
         }
         // SLAM candidates from the max tracks
-        let mut slam_new: Vec<u64> = Vec::new();
+        w.slam_new.clear();
         let slam_on = self.cfg.max_slam > 0
             && (t_imu - self.t_init_ns) as f64 * 1e-9 >= self.cfg.dt_slam_delay_s;
         if slam_on {
-            maxtrack.sort_unstable();
+            w.maxtrack.sort_unstable();
             let room = self.cfg.max_slam.saturating_sub(self.slam.len());
             let take = room.min(self.cfg.max_slam_in_update);
-            while slam_new.len() < take {
-                match maxtrack.pop() {
-                    Some((_, id)) => slam_new.push(id),
+            while w.slam_new.len() < take {
+                match w.maxtrack.pop() {
+                    Some((_, id)) => w.slam_new.push(id),
                     None => break,
                 }
             }
         }
-        let mut msckf: Vec<(usize, u64)> = lost
-            .iter()
-            .chain(marg.iter())
-            .chain(maxtrack.iter())
-            .copied()
-            .filter(|(n, _)| *n >= self.cfg.min_track_len)
-            .collect();
-        msckf.sort_unstable_by(|a, b| b.cmp(a));
-        msckf.truncate(self.cfg.max_msckf_in_update);
+        w.msckf.clear();
+        let min_len = self.cfg.min_track_len;
+        w.msckf.extend(
+            w.lost
+                .iter()
+                .chain(w.marg.iter())
+                .chain(w.maxtrack.iter())
+                .copied()
+                .filter(|(n, _)| *n >= min_len),
+        );
+        w.msckf.sort_unstable_by(|a, b| b.cmp(a));
+        w.msckf.truncate(self.cfg.max_msckf_in_update);
 
         // MSCKF rows
         let n0 = self.cov.dim();
-        let mut blocks: Vec<Rows<S>> = Vec::new();
+        w.clear_rows(self.n_max.max(n0));
         let mut rejected = 0u64;
-        for &(_, id) in &msckf {
-            let obs = self.tracks.get(&id).cloned().unwrap_or_default();
-            let rows = self.triangulate(&obs).and_then(|p| {
+        let mut used = 0u64;
+        for k in 0..w.msckf.len() {
+            let id = w.msckf[k].1;
+            // the used tracks leave the database (their vectors go back to the pool)
+            let obs = self.tracks.remove(&id).unwrap_or_default();
+            let ok = self.triangulate(&obs).and_then(|p| {
                 let ps = p.map(S::c);
-                let (hx, hf, r) = self.feature_rows(&obs, &ps, &ps, n0)?;
-                Some(Self::nullspace_project(hx, hf, r))
+                self.feature_rows(&obs, &ps, &ps, n0, &mut w.hx, &mut w.hf, &mut w.r)?;
+                Self::nullspace_project(&mut w.hx, &mut w.hf, &mut w.r, &mut w.cols, &mut w.v);
+                Some(())
             });
-            match rows {
-                Some(rows) if rows.r.nrows() > 0 => {
-                    let dof = rows.r.nrows();
+            let m = 2 * obs.len();
+            let mut obs = obs;
+            obs.clear();
+            w.pool.push(obs);
+            match ok {
+                Some(()) if m > 3 => {
+                    let dof = m - 3;
                     let mut cl = StageClock::start();
-                    let ok = self.chi2_ok(&rows, dof);
+                    let h = w.hx.as_ref().submatrix(3, 0, m - 3, n0);
+                    let r = w.r.as_ref().subrows(3, m - 3);
+                    let pass = self.chi2_ok(h, r, dof);
                     cl.lap(&mut self.diag, "chi2");
-                    if ok {
-                        blocks.push(rows);
+                    if pass {
+                        Work::push_rows(
+                            &mut w.h,
+                            &mut w.hr,
+                            &mut w.m,
+                            w.hx.as_ref().submatrix(3, 0, m - 3, n0),
+                            w.r.as_ref().subrows(3, m - 3),
+                        );
+                        used += 1;
                     } else {
                         rejected += 1;
                     }
@@ -710,42 +886,49 @@ impl<S: SqrtScalar> Filter<S> {
         }
         self.diag.count("chi2_rejected_msckf", rejected);
         self.diag.count("chi2_rejections", rejected);
-        self.diag.count("msckf_features", blocks.len() as u64);
-        // the used and the lost tracks leave the database
-        for &(_, id) in &msckf {
-            self.tracks.remove(&id);
-        }
-        for &(_, id) in &lost {
-            self.tracks.remove(&id);
+        self.diag.count("msckf_features", used);
+        // the lost tracks leave the database
+        for k in 0..w.lost.len() {
+            if let Some(mut v) = self.tracks.remove(&w.lost[k].1) {
+                v.clear();
+                w.pool.push(v);
+            }
         }
         clock.lap(&mut self.diag, "msckf");
 
         // SLAM re-observations
-        let mut slam_seen = vec![false; self.slam.len()];
+        w.slam_seen.clear();
+        w.slam_seen.resize(self.slam.len(), false);
         let mut rej_slam = 0;
-        for (j, ob) in &slam_obs {
-            slam_seen[*j] = true;
-            let f = self.slam[*j];
-            let (hx, hf, r) =
-                match self.feature_rows(std::slice::from_ref(ob), &f.p_w, &f.p_fej, n0) {
-                    Some(x) => x,
-                    None => {
-                        self.slam[*j].fails += 1;
-                        continue;
-                    }
-                };
-            let mut h = hx;
+        for k in 0..w.slam_obs.len() {
+            let (j, ob) = w.slam_obs[k];
+            w.slam_seen[j] = true;
+            let f = self.slam[j];
+            if self
+                .feature_rows(
+                    std::slice::from_ref(&ob),
+                    &f.p_w,
+                    &f.p_fej,
+                    n0,
+                    &mut w.hx,
+                    &mut w.hf,
+                    &mut w.r,
+                )
+                .is_none()
+            {
+                self.slam[j].fails += 1;
+                continue;
+            }
             let c = self.slam_start() + 3 * j;
             for row in 0..2 {
                 for b in 0..3 {
-                    h[(row, c + b)] = hf[(row, b)];
+                    w.hx[(row, c + b)] = w.hf[(row, b)];
                 }
             }
-            let rows = Rows { h, r };
-            if self.chi2_ok(&rows, 2) {
-                blocks.push(rows);
+            if self.chi2_ok(w.hx.as_ref(), w.r.as_ref(), 2) {
+                Work::push_rows(&mut w.h, &mut w.hr, &mut w.m, w.hx.as_ref(), w.r.as_ref());
             } else {
-                self.slam[*j].fails += 1;
+                self.slam[j].fails += 1;
                 rej_slam += 1;
             }
         }
@@ -755,47 +938,19 @@ impl<S: SqrtScalar> Filter<S> {
 
         // SLAM delayed initialization, appended to the state (eqs. 24–27)
         let mut rej_init = 0;
-        for id in slam_new {
-            let Some(obs) = self.tracks.get(&id).cloned() else {
+        for k in 0..w.slam_new.len() {
+            let id = w.slam_new[k];
+            let Some(obs) = self.tracks.remove(&id) else {
                 continue;
             };
-            let Some(p) = self.triangulate(&obs) else {
-                continue;
-            };
-            let p_s = p.map(S::c);
-            let n = self.cov.dim();
-            let Some((hx, hf, r)) = self.feature_rows(&obs, &p_s, &p_s, n) else {
-                continue;
-            };
-            // χ² on the projected rows (2N dof as OpenVINS)
-            let ns = Self::nullspace_project(hx.clone(), hf.clone(), r.clone());
-            if !self.chi2_ok(&ns, 2 * obs.len()) {
-                rej_init += 1;
-                self.tracks.remove(&id);
-                continue;
+            if self.slam_init_one(id, &obs, w, &mut rej_init) {
+                let mut obs = obs;
+                obs.clear();
+                w.pool.push(obs);
+            } else {
+                // not triangulated: the track stays (an MSCKF feature later)
+                self.tracks.insert(id, obs);
             }
-            match self
-                .cov
-                .append_feature(hx.as_ref(), hf.as_ref(), r.as_ref())
-            {
-                Ok(app) => {
-                    let p_new =
-                        Vector3::new(p_s.x + app.df[0], p_s.y + app.df[1], p_s.z + app.df[2]);
-                    self.slam.push(SlamFeature {
-                        id,
-                        p_w: p_new,
-                        p_fej: p_s,
-                        fails: 0,
-                    });
-                    slam_seen.push(true);
-                    blocks.push(Rows {
-                        h: app.h_null,
-                        r: app.r_null,
-                    });
-                }
-                Err(_) => self.diag.count("slam_init_failed", 1),
-            }
-            self.tracks.remove(&id);
         }
         self.diag.count("chi2_rejected_slam_init", rej_init);
         self.diag.count("chi2_rejections", rej_init);
@@ -805,22 +960,13 @@ impl<S: SqrtScalar> Filter<S> {
 
         // one batched update (eq. 29)
         let n = self.cov.dim();
-        let m: usize = blocks.iter().map(|b| b.r.nrows()).sum();
+        let m = w.m;
         if m > 0 {
-            let mut h = Mat::<S>::zeros(m, n);
-            let mut r = Col::<S>::zeros(m);
-            let mut row = 0;
-            for b in &blocks {
-                let mb = b.r.nrows();
-                h.as_mut()
-                    .submatrix_mut(row, 0, mb, b.h.ncols())
-                    .copy_from(&b.h);
-                r.as_mut().subrows_mut(row, mb).copy_from(&b.r);
-                row += mb;
-            }
-            match self.cov.update(h.as_ref(), r.as_ref()) {
-                Ok((dx, cond)) => {
-                    self.apply(&dx);
+            let h = w.h.as_ref().submatrix(0, 0, m, n);
+            let r = w.hr.as_ref().subrows(0, m);
+            match self.cov.update_into(h, r, &mut w.dx) {
+                Ok(cond) => {
+                    self.apply(&w.dx);
                     if self.cfg.record_cond && cond.is_finite() {
                         // SRF: cond(F) of the update (seed 000 Fig. 4, red); SRIF: cond(R) (black)
                         let key = if self.cfg.update == UpdateKind::Srif {
@@ -842,38 +988,107 @@ impl<S: SqrtScalar> Filter<S> {
         }
         clock.lap(&mut self.diag, "update");
 
-        // marginalization: lost SLAM features, the oldest clone
-        let mut drop = Vec::new();
-        let s0 = self.slam_start();
-        let mut keep_slam = Vec::new();
-        for (j, f) in self.slam.iter().enumerate() {
-            if !slam_seen[j] || f.fails > 1 {
-                drop.extend(s0 + 3 * j..s0 + 3 * j + 3);
-            } else {
-                keep_slam.push(*f);
-            }
-        }
+        // marginalization: the oldest clone, lost SLAM features
+        w.drop.clear();
         let mut drop_clone = None;
         if self.clones.len() > self.cfg.max_clones {
             let k = self.clones.len() - 1;
             let c = self.clone_start + 6 * k;
             drop_clone = Some(self.clones[k].t_ns);
-            let mut d: Vec<usize> = (c..c + 6).collect();
-            d.extend(drop);
-            drop = d;
+            w.drop.extend(c..c + 6);
         }
-        self.cov.marginalize(&drop);
-        self.slam = keep_slam;
+        let s0 = self.slam_start();
+        let mut kept = 0;
+        for j in 0..self.slam.len() {
+            let f = self.slam[j];
+            if !w.slam_seen[j] || f.fails > 1 {
+                w.drop.extend(s0 + 3 * j..s0 + 3 * j + 3);
+            } else {
+                self.slam[kept] = f;
+                kept += 1;
+            }
+        }
+        self.cov.marginalize(&w.drop);
+        self.slam.truncate(kept);
         if let Some(t) = drop_clone {
             self.clones.pop_back();
-            for obs in self.tracks.values_mut() {
+            w.empty.clear();
+            for (&id, obs) in self.tracks.iter_mut() {
                 obs.retain(|o| o.t_ns != t);
+                if obs.is_empty() {
+                    w.empty.push(id);
+                }
             }
-            self.tracks.retain(|_, o| !o.is_empty());
+            for k in 0..w.empty.len() {
+                if let Some(v) = self.tracks.remove(&w.empty[k]) {
+                    w.pool.push(v);
+                }
+            }
         }
         clock.lap(&mut self.diag, "marginalization");
         debug_assert_eq!(self.cov.dim(), self.slam_start() + 3 * self.slam.len());
-        Ok(())
+    }
+
+    /// SLAM delayed initialization of track `id` (eqs. 24–27): triangulation, the χ² gate on
+    /// its nullspace rows (2N dof as OpenVINS), the append into the state; its remaining rows
+    /// join the update. `false`: no point or rows (the track is kept), `true`: the track was
+    /// used or rejected.
+    fn slam_init_one(&mut self, id: u64, obs: &[Obs], w: &mut Work<S>, rej_init: &mut u64) -> bool {
+        let Some(p) = self.triangulate(obs) else {
+            return false;
+        };
+        let p_s = p.map(S::c);
+        let n = self.cov.dim();
+        if self
+            .feature_rows(obs, &p_s, &p_s, n, &mut w.hx, &mut w.hf, &mut w.r)
+            .is_none()
+        {
+            return false;
+        }
+        // χ² on the projected rows (a copy: the append needs the unprojected ones)
+        let m = w.hx.nrows();
+        w.hx2.resize_with(m, n, |_, _| S::zero());
+        w.hx2.copy_from(&w.hx);
+        w.hf2.resize_with(m, 3, |_, _| S::zero());
+        w.hf2.copy_from(&w.hf);
+        w.r2.resize_with(m, |_| S::zero());
+        w.r2.copy_from(&w.r);
+        Self::nullspace_project(&mut w.hx2, &mut w.hf2, &mut w.r2, &mut w.cols, &mut w.v);
+        let ok = m <= 3
+            || self.chi2_ok(
+                w.hx2.as_ref().submatrix(3, 0, m - 3, n),
+                w.r2.as_ref().subrows(3, m - 3),
+                2 * obs.len(),
+            );
+        if !ok {
+            *rej_init += 1;
+            return true;
+        }
+        match self
+            .cov
+            .append_feature_in_place(&mut w.hx, &mut w.hf, &mut w.r)
+        {
+            Ok(df) => {
+                let p_new = Vector3::new(p_s.x + df[0], p_s.y + df[1], p_s.z + df[2]);
+                self.slam.push(SlamFeature {
+                    id,
+                    p_w: p_new,
+                    p_fej: p_s,
+                    fails: 0,
+                });
+                w.slam_seen.push(true);
+                self.diag.count("slam_initialized", 1);
+                Work::push_rows(
+                    &mut w.h,
+                    &mut w.hr,
+                    &mut w.m,
+                    w.hx.as_ref().submatrix(0, 0, m - 3, n),
+                    w.r.as_ref().subrows(0, m - 3),
+                );
+            }
+            Err(_) => self.diag.count("slam_init_failed", 1),
+        }
+        true
     }
 }
 

@@ -48,6 +48,19 @@ pub fn propagate_stack<S: SqrtScalar>(
     w_half: MatRef<'_, S>,
     clone: Option<&CloneSpec>,
 ) -> Mat<S> {
+    let mut a = Mat::new();
+    propagate_stack_into(&mut a, u, phi, w_half, clone);
+    a
+}
+
+/// [`propagate_stack`] into `a`, resized (no allocation once its capacity suffices).
+pub fn propagate_stack_into<S: SqrtScalar>(
+    a: &mut Mat<S>,
+    u: MatRef<'_, S>,
+    phi: MatRef<'_, S>,
+    w_half: MatRef<'_, S>,
+    clone: Option<&CloneSpec>,
+) {
     let n = u.nrows();
     let ni = phi.nrows();
     assert!(u.ncols() == n && phi.ncols() == ni && w_half.shape() == (ni, ni) && ni <= n);
@@ -61,7 +74,8 @@ pub fn propagate_stack<S: SqrtScalar>(
         }
         None => (0, n),
     };
-    let mut a = Mat::<S>::zeros(n + ni, n + nc);
+    a.resize_with(n + ni, n + nc, |_, _| zero::<S>());
+    a.fill(zero::<S>());
     // IMU columns: [W½; U_II Φᵀ; 0]
     for j in 0..ni {
         for i in 0..=j {
@@ -103,7 +117,6 @@ pub fn propagate_stack<S: SqrtScalar>(
             }
         }
     }
-    a
 }
 
 /// Workspace of [`marginalize_in_place`] for an `nrows × ncols` input.

@@ -577,7 +577,42 @@ fn marginalization_matches_dropping_f32() {
 
 // ---------------------------------------------------------------- SLAM initialization
 
-fn check_slam<S: SqrtScalar>() {
+/// [`slam_initialize_in_place`] wrapped like [`slam_initialize`].
+fn slam_init_in_place<S: SqrtScalar>(
+    u: MatRef<'_, S>,
+    hx: MatRef<'_, S>,
+    hf: MatRef<'_, S>,
+    r: faer::ColRef<'_, S>,
+) -> Result<SlamInit<S>, FilterError> {
+    let (m, p) = hf.shape();
+    let n = u.nrows();
+    let (mut u, mut hx, mut hf, mut r) = (u.to_owned(), hx.to_owned(), hf.to_owned(), r.to_owned());
+    let mut df = Col::<S>::zeros(p);
+    let mut buf = faer::dyn_stack::MemBuffer::new(slam_initialize_scratch::<S>(n, m, p));
+    slam_initialize_in_place(
+        &mut u,
+        hx.as_mut(),
+        hf.as_mut(),
+        r.as_mut(),
+        df.as_mut(),
+        faer::dyn_stack::MemStack::new(&mut buf),
+    )?;
+    Ok(SlamInit {
+        u,
+        df,
+        h_null: hx.as_ref().subrows(0, m - p).to_owned(),
+        r_null: r.as_ref().subrows(0, m - p).to_owned(),
+    })
+}
+
+type SlamFn<S> = fn(
+    MatRef<'_, S>,
+    MatRef<'_, S>,
+    MatRef<'_, S>,
+    faer::ColRef<'_, S>,
+) -> Result<SlamInit<S>, FilterError>;
+
+fn check_slam<S: SqrtScalar>(init_fn: SlamFn<S>) {
     let mut g = rng(30);
     let n = 32;
     let m = 10;
@@ -591,7 +626,7 @@ fn check_slam<S: SqrtScalar>() {
     let hx = round::<S>(&hx);
     let hf = round::<S>(&randn(&mut g, m, 3));
     let r = Col::from_fn(m, |_| S::c(g.sample::<f64, _>(StandardNormal)).f64());
-    let init = slam_initialize(
+    let init = init_fn(
         cast::<S>(&u).as_ref(),
         cast::<S>(&hx).as_ref(),
         cast::<S>(&hf).as_ref(),
@@ -667,11 +702,19 @@ fn check_slam<S: SqrtScalar>() {
 
 #[test]
 fn slam_init_matches_ekf_augmentation_f64() {
-    check_slam::<f64>();
+    check_slam::<f64>(slam_initialize);
 }
 #[test]
 fn slam_init_matches_ekf_augmentation_f32() {
-    check_slam::<f32>();
+    check_slam::<f32>(slam_initialize);
+}
+#[test]
+fn slam_init_in_place_matches_ekf_augmentation_f64() {
+    check_slam::<f64>(slam_init_in_place);
+}
+#[test]
+fn slam_init_in_place_matches_ekf_augmentation_f32() {
+    check_slam::<f32>(slam_init_in_place);
 }
 
 #[test]
@@ -684,11 +727,13 @@ fn slam_init_rejects_singular_feature_jacobian() {
         hf[(i, 2)] = 2.0 * hf[(i, 0)] - hf[(i, 1)];
     }
     let r = Col::from_fn(6, |i| i as f64);
-    let res = slam_initialize(u.as_ref(), hx.as_ref(), hf.as_ref(), r.as_ref());
-    assert!(matches!(
-        res,
-        Err(FilterError::SingularFeatureJacobian { .. })
-    ));
+    for f in [slam_initialize, slam_init_in_place] as [SlamFn<f64>; 2] {
+        let res = f(u.as_ref(), hx.as_ref(), hf.as_ref(), r.as_ref());
+        assert!(matches!(
+            res,
+            Err(FilterError::SingularFeatureJacobian { .. })
+        ));
+    }
 }
 
 #[test]

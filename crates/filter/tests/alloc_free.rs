@@ -1,0 +1,136 @@
+//! The square-root filter's frame allocates nothing once the window is full: a counting global
+//! allocator over `add_imu` and `add_frame` of a simulated stereo stream (seed 000 Table II
+//! settings), after the first 20 s (the track pool, hash tables and workspaces have grown by then). The one allocation `add_frame` keeps is the boxed pose
+//! covariance of the estimate it returns. Run MSCKF-only and with SLAM features (their
+//! initialization into `U` on most frames).
+//! (A test binary of its own: the counting allocator is global.)
+
+use backend::{Backend, GroundTruth};
+use filter::{Filter, FilterConfig, UpdateKind};
+use measurement::{FeatureFrame, Measurement};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+thread_local! {
+    static ON: Cell<bool> = const { Cell::new(false) };
+    // per thread: the two tests run in parallel
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+fn note() {
+    if ON.try_with(|c| c.get()).unwrap_or(false) {
+        let _ = ALLOCS.try_with(|a| a.set(a.get() + 1));
+    }
+}
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let before = ALLOCS.with(|a| a.get());
+    ON.with(|c| c.set(true));
+    let r = f();
+    ON.with(|c| c.set(false));
+    (r, ALLOCS.with(|a| a.get()) - before)
+}
+
+/// Allocations per frame (IMU samples since the previous frame included) after `warm_s`, and
+/// the number of SLAM initializations so far at each of those frames.
+fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> Vec<(usize, usize, i64)> {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
+    sc.duration_s = Some(40.0);
+    sc.seed = 3;
+    sim::simulate(&sc, dir.path(), &|_, _| {}).unwrap();
+    let ds = datasets::Dataset::open(dir.path()).unwrap();
+    let rig = ds.info().rig.clone().unwrap();
+    let rows = trajectory::read_euroc_states(ds.info().ground_truth.as_ref().unwrap()).unwrap();
+    let cfg = FilterConfig {
+        update: kind,
+        max_slam,
+        ..FilterConfig::default()
+    };
+    let mut f = Filter::<f32>::new(cfg, &rig, Some(GroundTruth::new(rows))).unwrap();
+    let mut pending: Option<FeatureFrame> = None;
+    let mut t0 = None;
+    let mut out = Vec::new();
+    let mut imu_allocs = 0;
+    for m in ds.measurements().unwrap() {
+        let m = m.unwrap();
+        let t = m.t_ns();
+        let t0 = *t0.get_or_insert(t);
+        let warm = (t - t0) as f64 * 1e-9 > warm_s;
+        let mut frame = |f: &mut Filter<f32>, fr: &FeatureFrame, imu_allocs: &mut usize| {
+            let (e, n) = count(|| f.add_frame(fr).unwrap());
+            drop(e);
+            if warm {
+                let inits = f.diagnostics().counters.get("slam_initialized").copied();
+                out.push((n + *imu_allocs, inits.unwrap_or(0) as usize, fr.t_ns));
+            }
+            *imu_allocs = 0;
+        };
+        match m {
+            Measurement::Imu(s) => {
+                let ((), n) = count(|| f.add_imu(&s).unwrap());
+                imu_allocs += n;
+                if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + 5_000_000) {
+                    frame(&mut f, &fr, &mut imu_allocs);
+                }
+            }
+            Measurement::Features(fr) => {
+                if let Some(p) = pending.take() {
+                    frame(&mut f, &p, &mut imu_allocs);
+                }
+                pending = Some(fr);
+            }
+            Measurement::Images(_) => {}
+        }
+    }
+    out
+}
+
+fn check(kind: UpdateKind) {
+    // MSCKF only, then with SLAM features (re-observations, delayed initialization into U and
+    // marginalization on most frames): every frame after the warm-up allocates exactly the
+    // estimate's box
+    for max_slam in [0, 50] {
+        let v = per_frame(kind, max_slam, 20.0);
+        assert!(v.len() > 150, "{}", v.len());
+        let bad: Vec<_> = v.iter().filter(|x| x.0 != 1).take(10).collect();
+        assert!(
+            bad.is_empty(),
+            "{kind:?}, max_slam {max_slam}: frames allocating ≠ 1 (allocs, SLAM inits so far, t): {bad:?}"
+        );
+        let inits = v.last().unwrap().1 - v[0].1;
+        assert!(
+            (max_slam == 0) == (inits == 0) && (max_slam == 0 || inits > 100),
+            "{kind:?}, max_slam {max_slam}: {inits} SLAM initializations while measured"
+        );
+    }
+}
+
+#[test]
+fn srf_pqr_frame_allocates_only_its_estimate() {
+    check(UpdateKind::Pqr);
+}
+
+#[test]
+fn srf_llt_frame_allocates_only_its_estimate() {
+    check(UpdateKind::Llt);
+}
