@@ -129,16 +129,46 @@ impl ImageWorker {
     }
 }
 
-/// A hash of an image's pixels (equal images, equal hashes).
+/// A hash of an image's pixels (equal images, equal hashes): four independent multiply-xor
+/// lanes over 8-byte words (SipHash took a tenth of the decoding thread's time; this is only a
+/// frozen-frame test, not a defence against crafted collisions).
 fn image_hash(img: &measurement::GrayImage) -> u64 {
-    use std::hash::{Hash, Hasher};
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    (img.width, img.height).hash(&mut h);
     match &img.pixels {
-        measurement::Pixels::U8(p) => p.hash(&mut h),
-        measurement::Pixels::U16(p) => p.hash(&mut h),
+        measurement::Pixels::U8(p) => fast_hash(img.width, img.height, p),
+        measurement::Pixels::U16(p) => {
+            let bytes: Vec<u8> = p.iter().flat_map(|v| v.to_le_bytes()).collect();
+            fast_hash(img.width, img.height, &bytes)
+        }
     }
-    h.finish()
+}
+
+fn fast_hash(width: u32, height: u32, bytes: &[u8]) -> u64 {
+    const K: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mix = |h: u64, w: u64| (h ^ w).wrapping_mul(K).rotate_left(29);
+    let mut lanes = [
+        K ^ width as u64,
+        K.rotate_left(17) ^ height as u64,
+        K.rotate_left(31) ^ bytes.len() as u64,
+        K.rotate_left(47),
+    ];
+    let mut blocks = bytes.chunks_exact(32);
+    for b in blocks.by_ref() {
+        for (k, l) in lanes.iter_mut().enumerate() {
+            let w = u64::from_le_bytes(b[8 * k..8 * k + 8].try_into().expect("8 bytes"));
+            *l = mix(*l, w);
+        }
+    }
+    let mut tail = [0u8; 32];
+    let rest = blocks.remainder();
+    tail[..rest.len()].copy_from_slice(rest);
+    for (k, l) in lanes.iter_mut().enumerate() {
+        *l = mix(
+            *l,
+            u64::from_le_bytes(tail[8 * k..8 * k + 8].try_into().expect("8 bytes")),
+        );
+    }
+    let h = lanes.iter().fold(0u64, |h, &l| mix(h, l));
+    h ^ (h >> 32)
 }
 
 /// True when every pixel has the same value.

@@ -109,6 +109,33 @@ impl Fast {
     pub fn best_in_cell(
         &self,
         img: &ImageF32,
+        rect: (usize, usize, usize, usize),
+        thresholds: &[f32],
+    ) -> Option<(usize, usize, f32)> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked above).
+            return unsafe { self.best_in_cell_avx2(img, rect, thresholds) };
+        }
+        self.best_in_cell_impl(img, rect, thresholds)
+    }
+
+    // The same code compiled for AVX2 (the compass pre-test runs 8 pixels a step).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn best_in_cell_avx2(
+        &self,
+        img: &ImageF32,
+        rect: (usize, usize, usize, usize),
+        thresholds: &[f32],
+    ) -> Option<(usize, usize, f32)> {
+        self.best_in_cell_impl(img, rect, thresholds)
+    }
+
+    #[inline(always)]
+    fn best_in_cell_impl(
+        &self,
+        img: &ImageF32,
         (x0, y0, x1, y1): (usize, usize, usize, usize),
         thresholds: &[f32],
     ) -> Option<(usize, usize, f32)> {
@@ -120,16 +147,45 @@ impl Fast {
         if x0 >= x1 || y0 >= y1 {
             return None;
         }
+        let w = img.width;
+        let d = &img.data;
+        const CHUNK: usize = 32;
         for &t in thresholds {
             let mut best: Option<(usize, usize, f32)> = None;
             for y in y0..y1 {
-                let row = y * img.width;
-                for x in x0..x1 {
-                    if let Some(s) = self.score(&img.data, row + x, t)
-                        && best.is_none_or(|b| s > b.2)
-                    {
-                        best = Some((x, y, s));
+                let row = y * w;
+                let mut xs = x0;
+                while xs < x1 {
+                    let m = (x1 - xs).min(CHUNK);
+                    // The compass pre-test of `score` (two of the four compass points beyond
+                    // the threshold, one side), branch-free over the chunk.
+                    let i0 = row + xs;
+                    let p = &d[i0..i0 + m];
+                    let n = &d[i0 - 3 * w..i0 - 3 * w + m];
+                    let s = &d[i0 + 3 * w..i0 + 3 * w + m];
+                    let e = &d[i0 + 3..i0 + 3 + m];
+                    let wst = &d[i0 - 3..i0 - 3 + m];
+                    let mut cand = [false; CHUNK];
+                    for k in 0..m {
+                        let (hi, lo) = (p[k] + t, p[k] - t);
+                        let nb = (n[k] > hi) as u8
+                            + (e[k] > hi) as u8
+                            + (s[k] > hi) as u8
+                            + (wst[k] > hi) as u8;
+                        let nd = (n[k] < lo) as u8
+                            + (e[k] < lo) as u8
+                            + (s[k] < lo) as u8
+                            + (wst[k] < lo) as u8;
+                        cand[k] = nb >= 2 || nd >= 2;
                     }
+                    for (k, &c) in cand[..m].iter().enumerate() {
+                        if c && let Some(sc) = self.score(d, i0 + k, t)
+                            && best.is_none_or(|b| sc > b.2)
+                        {
+                            best = Some((xs + k, y, sc));
+                        }
+                    }
+                    xs += m;
                 }
             }
             if best.is_some() {

@@ -41,7 +41,7 @@ use std::time::Instant;
 
 pub use fast::Fast;
 pub use image::{ImageF32, Pyramid, Sample};
-pub use patch::{Pattern, TrackParams, track, track_fb};
+pub use patch::{Layout, Pattern, TrackParams, track, track_fb, track_fb_layout};
 
 /// Front-end parameters (JSON/YAML via serde; every field has a default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -220,7 +220,7 @@ const ABSENT: [f32; 2] = [f32::NAN, f32::NAN];
 #[derive(Debug)]
 pub struct FrontEnd {
     cfg: FrontEndConfig,
-    pattern: Vec<[f32; 2]>,
+    layout: Layout,
     params: TrackParams,
     thresholds: Vec<f32>,
     cams: Vec<Camera<f64>>,
@@ -324,15 +324,13 @@ fn run<T: Send, F: Fn(&mut T) + Sync + Send>(parallel: bool, items: &mut [T], f:
     }
 }
 
-/// `|f0ᵀ E fc|` of unit bearings, `None` if a pixel does not unproject.
-fn epipolar_residual(
-    cam0: &Camera<f64>,
+/// `|f0ᵀ E fc|` of unit bearings (`f0` the cam0 bearing), `None` if `pc` does not unproject.
+fn epipolar_residual_f0(
     cam_c: &Camera<f64>,
     e: &Matrix3<f64>,
-    p0: [f32; 2],
+    f0: &Vector3<f64>,
     pc: [f32; 2],
 ) -> Option<f64> {
-    let f0 = cam0.unproject(&Vector2::new(p0[0] as f64, p0[1] as f64))?;
     let fc = cam_c.unproject(&Vector2::new(pc[0] as f64, pc[1] as f64))?;
     Some(f0.dot(&(e * fc)).abs())
 }
@@ -398,7 +396,7 @@ impl FrontEnd {
         }
         let n = rig.cameras.len();
         Ok(FrontEnd {
-            pattern: cfg.pattern.points(),
+            layout: Layout::new(&cfg.pattern.points()),
             params: TrackParams {
                 levels: cfg.levels,
                 max_iterations: cfg.max_iterations,
@@ -598,14 +596,14 @@ impl FrontEnd {
                 }
             }
         }
-        let (prev, cur, pat, prm) = (&self.prev, &self.cur, &self.pattern, &self.params);
+        let (prev, cur, pat, prm) = (&self.prev, &self.cur, &self.layout, &self.params);
         run(self.cfg.parallel, &mut self.jobs, |j| {
             let c = j.cam as usize;
-            j.out = track_fb(&prev[c], &cur[c], j.p_old, j.guess, pat, prm);
+            j.out = track_fb_layout(&prev[c], &cur[c], j.p_old, j.guess, pat, prm);
             if j.out.is_none()
                 && let Some(alt) = j.alt
             {
-                j.out = track_fb(&prev[c], &cur[c], j.p_old, alt, pat, prm);
+                j.out = track_fb_layout(&prev[c], &cur[c], j.p_old, alt, pat, prm);
             }
         });
         for c in 0..n {
@@ -675,10 +673,9 @@ impl FrontEnd {
         self.vel.truncate(w * n);
     }
 
-    /// `Some(|f0ᵀ E fc|)` for a cam0/cam-c pair, `None` if a pixel does not unproject.
-    fn epipolar_residual(&self, c: usize, p0: [f32; 2], pc: [f32; 2]) -> Option<f64> {
-        let e = self.sec[c - 1].e.as_ref()?;
-        epipolar_residual(&self.cams[0], &self.cams[c], e, p0, pc)
+    /// The bearing of a cam0 pixel.
+    fn unproject0(&self, p0: [f32; 2]) -> Option<Vector3<f64>> {
+        self.cams[0].unproject(&Vector2::new(p0[0] as f64, p0[1] as f64))
     }
 
     /// Epipolar check of the continued observations in other cameras, and the median offset
@@ -692,14 +689,16 @@ impl FrontEnd {
                 if !present(&pc) {
                     continue;
                 }
-                let keep = match self.sec[c - 1].e {
+                // one unprojection of p0 for the check and the prediction
+                let f0 = self.unproject0(p0);
+                let keep = match &self.sec[c - 1].e {
                     None => true,
-                    Some(_) => self
-                        .epipolar_residual(c, p0, pc)
+                    Some(e) => f0
+                        .and_then(|f0| epipolar_residual_f0(&self.cams[c], e, &f0, pc))
                         .is_some_and(|r| r <= self.cfg.epipolar_error),
                 };
                 if keep {
-                    if let Some(pred) = self.predict(c, p0, None) {
+                    if let Some(pred) = f0.and_then(|f0| self.predict_f0(c, &f0, None)) {
                         self.scratch.push([pc[0] - pred[0], pc[1] - pred[1]]);
                     }
                 } else {
@@ -722,10 +721,10 @@ impl FrontEnd {
         }
     }
 
-    /// Pixel in camera `c` of the cam0 pixel `p0` at `depth` along its ray (None = infinity).
-    fn predict(&self, c: usize, p0: [f32; 2], depth: Option<f64>) -> Option<[f32; 2]> {
+    /// Pixel in camera `c` of the cam0 bearing `f0` at `depth` along its ray (None = infinity).
+    fn predict_f0(&self, c: usize, f0: &Vector3<f64>, depth: Option<f64>) -> Option<[f32; 2]> {
         let s = &self.sec[c - 1];
-        let f0 = self.cams[0].unproject(&Vector2::new(p0[0] as f64, p0[1] as f64))?;
+        let f0 = *f0;
         let pc = match depth {
             None => s.r_c_c0 * f0,
             Some(d) => s.r_c_c0 * (f0 * d) + s.t_c_c0,
@@ -734,18 +733,18 @@ impl FrontEnd {
         Some([uv.x as f32, uv.y as f32])
     }
 
-    /// Starting points along the epipolar curve of `p0` in camera `c`, from infinite depth to
-    /// `stereo_min_depth_m`, about `stereo_search_step_px` apart (uniform in inverse depth),
-    /// skipping those within half a step of `tried`; appended to `self.search`.
-    fn epipolar_search(&mut self, c: usize, p0: [f32; 2], tried: [Option<[f32; 2]>; 2]) {
+    /// Starting points along the epipolar curve of the cam0 bearing `f0` in camera `c`, from
+    /// infinite depth to `stereo_min_depth_m`, about `stereo_search_step_px` apart (uniform in
+    /// inverse depth), skipping those within half a step of `tried`; appended to `self.search`.
+    fn epipolar_search(&mut self, c: usize, f0: &Vector3<f64>, tried: [Option<[f32; 2]>; 2]) {
         let step = self.cfg.stereo_search_step_px;
         if step <= 0.0 {
             return;
         }
         let rho_max = 1.0 / self.cfg.stereo_min_depth_m;
         let (Some(a), Some(b)) = (
-            self.predict(c, p0, None),
-            self.predict(c, p0, Some(self.cfg.stereo_min_depth_m)),
+            self.predict_f0(c, f0, None),
+            self.predict_f0(c, f0, Some(self.cfg.stereo_min_depth_m)),
         ) else {
             return;
         };
@@ -756,7 +755,7 @@ impl FrontEnd {
             let g = if i == 0 {
                 Some(a)
             } else {
-                self.predict(c, p0, Some(1.0 / rho))
+                self.predict_f0(c, f0, Some(1.0 / rho))
             };
             let Some(g) = g else { continue };
             let near = |t: &Option<[f32; 2]>| {
@@ -841,11 +840,16 @@ impl FrontEnd {
             let off = self.sec[c - 1].offset;
             for i in 0..self.new_pts.len() {
                 let p = self.new_pts[i];
-                let by_depth = self.predict(c, p, self.cfg.stereo_depth_guess_m);
-                let by_offset =
-                    off.and_then(|o| self.predict(c, p, None).map(|g| [g[0] + o[0], g[1] + o[1]]));
+                let Some(f0) = self.unproject0(p) else {
+                    continue;
+                };
+                let by_depth = self.predict_f0(c, &f0, self.cfg.stereo_depth_guess_m);
+                let by_offset = off.and_then(|o| {
+                    self.predict_f0(c, &f0, None)
+                        .map(|g| [g[0] + o[0], g[1] + o[1]])
+                });
                 let a = self.search.len() as u32;
-                self.epipolar_search(c, p, [by_offset, by_depth]);
+                self.epipolar_search(c, &f0, [by_offset, by_depth]);
                 let search = (a, self.search.len() as u32);
                 let (guess, alt) = match (by_offset, by_depth) {
                     (Some(a), b) => (a, b),
@@ -863,15 +867,18 @@ impl FrontEnd {
                 });
             }
         }
-        let (cur, pat, prm, search) = (&self.cur, &self.pattern, &self.params, &self.search);
+        let (cur, pat, prm, search) = (&self.cur, &self.layout, &self.params, &self.search);
         let (cams, sec, max_e) = (&self.cams, &self.sec, self.cfg.epipolar_error);
         let rejected = std::sync::atomic::AtomicUsize::new(0);
         run(self.cfg.parallel, &mut self.jobs, |j| {
             let c = j.cam as usize;
+            let p0 = j.p_old;
+            let f0 = cams[0].unproject(&Vector2::new(p0[0] as f64, p0[1] as f64));
             let accept = |pc: [f32; 2]| match &sec[c - 1].e {
                 None => true,
                 Some(e) => {
-                    let ok = epipolar_residual(&cams[0], &cams[c], e, j.p_old, pc)
+                    let ok = f0
+                        .and_then(|f0| epipolar_residual_f0(&cams[c], e, &f0, pc))
                         .is_some_and(|r| r <= max_e);
                     if !ok {
                         rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -879,17 +886,20 @@ impl FrontEnd {
                     ok
                 }
             };
-            j.out = track_fb(&cur[0], &cur[c], j.p_old, j.guess, pat, prm).filter(|&pc| accept(pc));
+            j.out = track_fb_layout(&cur[0], &cur[c], j.p_old, j.guess, pat, prm)
+                .filter(|&pc| accept(pc));
             if j.out.is_none()
                 && let Some(alt) = j.alt
             {
-                j.out = track_fb(&cur[0], &cur[c], j.p_old, alt, pat, prm).filter(|&pc| accept(pc));
+                j.out = track_fb_layout(&cur[0], &cur[c], j.p_old, alt, pat, prm)
+                    .filter(|&pc| accept(pc));
             }
             for &g in &search[j.search.0 as usize..j.search.1 as usize] {
                 if j.out.is_some() {
                     break;
                 }
-                j.out = track_fb(&cur[0], &cur[c], j.p_old, g, pat, prm).filter(|&pc| accept(pc));
+                j.out = track_fb_layout(&cur[0], &cur[c], j.p_old, g, pat, prm)
+                    .filter(|&pc| accept(pc));
             }
         });
         self.stats.epipolar_rejected += rejected.into_inner();

@@ -68,45 +68,273 @@ pub struct TrackParams {
     pub max_recovered_dist2: f32,
 }
 
-/// A patch template on one level: normalized intensities and `H⁻¹Jᵀ` per point.
-struct Template {
+/// Template slots: the pattern points in pattern order, or the 8×8 block holding them.
+const SLOTS: usize = 64;
+
+/// Side of the block layout.
+const BLOCK: usize = 8;
+
+/// Sum of 64 values in a fixed order: eight lanes (slot mod 8) summed down the rows, then the
+/// lanes pairwise. The same on every target (vectorizes as it stands).
+#[inline(always)]
+fn lanes_sum(a: &[f32; SLOTS]) -> f32 {
+    let mut l = [0.0f32; BLOCK];
+    for row in a.chunks_exact(BLOCK) {
+        for (li, v) in l.iter_mut().zip(row) {
+            *li += v;
+        }
+    }
+    reduce8(&l)
+}
+
+/// `Σ a·b` over 64 values, in the order of [`lanes_sum`].
+#[inline(always)]
+fn lanes_dot(a: &[f32; SLOTS], b: &[f32; SLOTS]) -> f32 {
+    let mut l = [0.0f32; BLOCK];
+    for (ra, rb) in a.chunks_exact(BLOCK).zip(b.chunks_exact(BLOCK)) {
+        for ((li, x), y) in l.iter_mut().zip(ra).zip(rb) {
+            *li += x * y;
+        }
+    }
+    reduce8(&l)
+}
+
+#[inline(always)]
+fn reduce8(l: &[f32; BLOCK]) -> f32 {
+    ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7]))
+}
+
+/// How a pattern's points sit in a template's [`SLOTS`].
+///
+/// A pattern whose points lie on a 1-px grid inside an 8×8 square (Pattern51) takes the
+/// *block* layout: slot `8·row + col` is the offset `q0 + (col, row)`, pattern points or not
+/// (a `mask` of 0 marks the others). A translation-only sample of the whole block shares one
+/// set of bilinear weights and reads 9 contiguous pixels per row, so it runs row-wise in SIMD.
+/// Other patterns keep one slot per point (in pattern order), with the shared-weight [`Grid`]
+/// when the points differ by whole pixels (Pattern52).
+#[derive(Clone, Copy, Debug)]
+pub struct Layout {
+    /// Slots in use (`0..n`).
     n: usize,
+    /// Pattern points.
+    npat: usize,
+    /// Offset of each slot.
+    q: [[f32; 2]; SLOTS],
+    /// 1.0 where the slot holds a pattern point, else 0.0.
+    mask: [f32; SLOTS],
+    /// The slot of each pattern point.
+    slot_of: [usize; MAX_PATTERN],
+    /// The block layout (see above).
+    block: bool,
+    /// The shared-weight grid over the slots (width-independent part).
+    grid: Option<Grid>,
+    /// Largest `|q|` of the pattern plus a little: the disc that must lie inside the image.
+    radius: f32,
+}
+
+impl Layout {
+    /// The layout of `pattern` (at most [`MAX_PATTERN`] points).
+    pub fn new(pattern: &[[f32; 2]]) -> Layout {
+        Self::build(pattern, true)
+    }
+
+    /// One slot per point in pattern order; `fast = false` also drops the shared-weight grid.
+    fn build(pattern: &[[f32; 2]], fast: bool) -> Layout {
+        assert!(
+            pattern.len() <= MAX_PATTERN,
+            "at most {MAX_PATTERN} pattern points"
+        );
+        let radius = pattern
+            .iter()
+            .map(|q| q[0] * q[0] + q[1] * q[1])
+            .fold(0.0f32, f32::max)
+            .sqrt()
+            + 1e-3;
+        let mut lay = Layout {
+            n: pattern.len(),
+            npat: pattern.len(),
+            q: [[0.0; 2]; SLOTS],
+            mask: [0.0; SLOTS],
+            slot_of: [0; MAX_PATTERN],
+            block: false,
+            grid: None,
+            radius,
+        };
+        if fast && let Some(q0) = Self::block_origin(pattern, radius) {
+            lay.n = SLOTS;
+            lay.block = true;
+            for (k, q) in lay.q.iter_mut().enumerate() {
+                *q = [q0[0] + (k % BLOCK) as f32, q0[1] + (k / BLOCK) as f32];
+            }
+            for (i, q) in pattern.iter().enumerate() {
+                let (dx, dy) = ((q[0] - q0[0]) as usize, (q[1] - q0[1]) as usize);
+                let k = dy * BLOCK + dx;
+                lay.slot_of[i] = k;
+                lay.mask[k] = 1.0;
+            }
+            return lay;
+        }
+        for (i, q) in pattern.iter().enumerate() {
+            lay.q[i] = *q;
+            lay.mask[i] = 1.0;
+            lay.slot_of[i] = i;
+        }
+        if fast {
+            lay.grid = Grid::new(pattern);
+        }
+        lay
+    }
+
+    /// The block's first offset when every point is `q0 + (col, row)` with whole
+    /// `0 ≤ col, row < 8`, the points are distinct and the block lies inside the pattern's disc
+    /// bounding square (so the disc test covers every block pixel).
+    fn block_origin(pattern: &[[f32; 2]], radius: f32) -> Option<[f32; 2]> {
+        let first = pattern.first()?;
+        let mut q0 = *first;
+        for q in pattern {
+            q0 = [q0[0].min(q[0]), q0[1].min(q[1])];
+        }
+        let mut seen = [false; SLOTS];
+        for q in pattern {
+            let (dx, dy) = (q[0] - q0[0], q[1] - q0[1]);
+            if dx.fract() != 0.0 || dy.fract() != 0.0 || dx >= BLOCK as f32 || dy >= BLOCK as f32 {
+                return None;
+            }
+            let k = dy as usize * BLOCK + dx as usize;
+            if seen[k] {
+                return None;
+            }
+            seen[k] = true;
+        }
+        let far = (BLOCK - 1) as f32;
+        let inside = [q0[0], q0[1], q0[0] + far, q0[1] + far]
+            .iter()
+            .all(|c| c.abs() <= radius);
+        inside.then_some(q0)
+    }
+}
+
+/// The bilinear weights shared by the block at `b` (its first slot): index of its top-left
+/// pixel and the fractions. The caller guarantees `b ≥ 0` and the 9×9 pixels inside.
+#[inline(always)]
+fn block_base(img: &ImageF32, b: [f32; 2]) -> (usize, f32, f32) {
+    let (ix, iy) = (b[0] as usize, b[1] as usize);
+    (iy * img.width + ix, b[0] - ix as f32, b[1] - iy as f32)
+}
+
+/// Horizontal interpolation of one row of 9 pixels at fraction `fx`, and its differences.
+#[inline(always)]
+fn row_lerp(d: &[f32], k: usize, fx: f32) -> ([f32; BLOCK], [f32; BLOCK]) {
+    let r: &[f32; BLOCK + 1] = d[k..k + BLOCK + 1].try_into().expect("9 pixels");
+    let mut h = [0.0f32; BLOCK];
+    let mut g = [0.0f32; BLOCK];
+    for x in 0..BLOCK {
+        g[x] = r[x + 1] - r[x];
+        h[x] = r[x] + fx * g[x];
+    }
+    (h, g)
+}
+
+/// Bilinear values of the 8×8 block at `b` (see [`block_base`]), the same arithmetic as
+/// [`ImageF32::interp`] per pixel.
+#[inline(always)]
+fn sample_block(img: &ImageF32, b: [f32; 2], out: &mut [f32; SLOTS]) {
+    let (k, fx, fy) = block_base(img, b);
+    let w = img.width;
+    let (mut top, _) = row_lerp(&img.data, k, fx);
+    for (r, o) in out.chunks_exact_mut(BLOCK).enumerate() {
+        let (bot, _) = row_lerp(&img.data, k + (r + 1) * w, fx);
+        for x in 0..BLOCK {
+            o[x] = top[x] + fy * (bot[x] - top[x]);
+        }
+        top = bot;
+    }
+}
+
+/// Values and gradients of the 8×8 block at `b`, the arithmetic of [`ImageF32::interp_grad`].
+#[inline(always)]
+fn sample_block_grad(
+    img: &ImageF32,
+    b: [f32; 2],
+    v: &mut [f32; SLOTS],
+    gx: &mut [f32; SLOTS],
+    gy: &mut [f32; SLOTS],
+) {
+    let (k, fx, fy) = block_base(img, b);
+    let w = img.width;
+    let (mut top, mut gt) = row_lerp(&img.data, k, fx);
+    for r in 0..BLOCK {
+        let (bot, gb) = row_lerp(&img.data, k + (r + 1) * w, fx);
+        let s = r * BLOCK;
+        for x in 0..BLOCK {
+            v[s + x] = top[x] + fy * (bot[x] - top[x]);
+            gx[s + x] = gt[x] + fy * (gb[x] - gt[x]);
+            gy[s + x] = bot[x] - top[x];
+        }
+        (top, gt) = (bot, gb);
+    }
+}
+
+/// A patch template on one level: normalized intensities and `H⁻¹Jᵀ` per slot (zero in the
+/// slots that take no part).
+struct Template {
     /// Number of valid points.
     nv: usize,
-    /// Points inside the image (the others take no part).
-    valid: [bool; MAX_PATTERN],
-    d: [f32; MAX_PATTERN],
-    hj: [[f32; 3]; MAX_PATTERN],
+    /// 1.0 for the pattern points inside the image (the others take no part), else 0.0.
+    valid: [f32; SLOTS],
+    d: [f32; SLOTS],
+    /// `H⁻¹Jᵀ`, one row per parameter (tx, ty, θ).
+    hj: [[f32; SLOTS]; 3],
 }
 
 impl Template {
     /// Builds the template at `p` (level pixels) from the pattern points inside the image;
     /// `None` if half of them or more are outside, the mean is not positive or `H` is
-    /// singular. `rotation = false` estimates translation only.
-    #[inline]
+    /// singular. `rotation = false` estimates translation only. `grid`: the layout's grid for
+    /// this image's width.
+    #[inline(always)]
     fn new(
         img: &ImageF32,
         p: [f32; 2],
-        pattern: &[[f32; 2]],
+        lay: &Layout,
         grid: Option<&Grid>,
         rotation: bool,
     ) -> Option<Template> {
-        let n = pattern.len();
+        let n = lay.n;
         let mut t = Template {
-            n,
             nv: 0,
-            valid: [false; MAX_PATTERN],
-            d: [0.0; MAX_PATTERN],
-            hj: [[0.0; 3]; MAX_PATTERN],
+            valid: [0.0; SLOTS],
+            d: [0.0; SLOTS],
+            hj: [[0.0; SLOTS]; 3],
         };
-        let mut sum = 0.0f32;
-        let mut jsum = [0.0f32; 3];
-        let mut nv = 0usize;
-        let fast = grid.and_then(|g| Some((g, g.base(img, p, pattern[0])?)));
-        for (i, q) in pattern.iter().enumerate() {
-            let s = if let Some((g, (b, fx, fy))) = fast {
+        let mut v = [0.0f32; SLOTS];
+        let mut gx = [0.0f32; SLOTS];
+        let mut gy = [0.0f32; SLOTS];
+        let full = img.contains(p[0], p[1], BORDER + lay.radius);
+        let nv;
+        if lay.block && full {
+            sample_block_grad(
+                img,
+                [p[0] + lay.q[0][0], p[1] + lay.q[0][1]],
+                &mut v,
+                &mut gx,
+                &mut gy,
+            );
+            for k in 0..SLOTS {
+                let m = lay.mask[k];
+                v[k] *= m;
+                gx[k] *= m;
+                gy[k] *= m;
+            }
+            t.valid = lay.mask;
+            nv = lay.npat;
+        } else if let (Some(g), true) = (grid, full) {
+            let (x, y) = (p[0] + lay.q[0][0], p[1] + lay.q[0][1]);
+            let (ix, iy) = (x.floor(), y.floor());
+            let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
+            let w = img.width;
+            for i in 0..n {
                 let k = (b as isize + g.off[i]) as usize;
-                let w = img.width;
                 let (a, bb, c, e) = (
                     img.data[k],
                     img.data[k + 1],
@@ -115,78 +343,80 @@ impl Template {
                 );
                 let top = a + fx * (bb - a);
                 let bot = c + fx * (e - c);
-                crate::image::Sample {
-                    v: top + fy * (bot - top),
-                    gx: (bb - a) + fy * ((e - c) - (bb - a)),
-                    gy: bot - top,
-                }
-            } else {
+                v[i] = top + fy * (bot - top);
+                gx[i] = (bb - a) + fy * ((e - c) - (bb - a));
+                gy[i] = bot - top;
+                t.valid[i] = 1.0;
+            }
+            nv = n;
+        } else {
+            let mut cnt = 0;
+            for i in 0..n {
+                let q = lay.q[i];
                 let (x, y) = (p[0] + q[0], p[1] + q[1]);
-                if !img.contains(x, y, BORDER) {
+                if lay.mask[i] == 0.0 || !img.contains(x, y, BORDER) {
                     continue;
                 }
-                img.interp_grad(x, y)
-            };
-            t.valid[i] = true;
-            nv += 1;
-            t.d[i] = s.v;
-            // ∂I/∂ξ for ξ = (tx, ty, θ): g · (1, 0), g · (0, 1), g · (−q_y, q_x).
-            let jr = if rotation {
-                -q[1] * s.gx + q[0] * s.gy
-            } else {
-                0.0
-            };
-            let j = [s.gx, s.gy, jr];
-            t.hj[i] = j;
-            sum += s.v;
-            for k in 0..3 {
-                jsum[k] += j[k];
+                let s = img.interp_grad(x, y);
+                v[i] = s.v;
+                gx[i] = s.gx;
+                gy[i] = s.gy;
+                t.valid[i] = 1.0;
+                cnt += 1;
+            }
+            nv = cnt;
+        }
+        // ∂I/∂ξ for ξ = (tx, ty, θ): g · (1, 0), g · (0, 1), g · (−q_y, q_x).
+        let mut jr = [0.0f32; SLOTS];
+        if rotation {
+            for k in 0..SLOTS {
+                jr[k] = -lay.q[k][1] * gx[k] + lay.q[k][0] * gy[k];
             }
         }
+        let sum = lanes_sum(&v);
+        let jsum = [lanes_sum(&gx), lanes_sum(&gy), lanes_sum(&jr)];
         let positive = sum > f32::EPSILON * nv as f32 && sum.is_finite();
-        if 2 * nv <= n || !positive {
+        if 2 * nv <= lay.npat || !positive {
             return None;
         }
         t.nv = nv;
         let inv_s = 1.0 / sum;
         let scale = nv as f32 * inv_s;
-        let mut h = [0.0f32; 6]; // upper triangle: 00 01 02 11 12 22
-        for i in 0..n {
-            if !t.valid[i] {
-                continue;
-            }
-            let ii = t.d[i] * inv_s;
-            let j = &mut t.hj[i];
-            for k in 0..3 {
-                j[k] = scale * (j[k] - ii * jsum[k]);
-            }
-            t.d[i] *= scale;
-            h[0] += j[0] * j[0];
-            h[1] += j[0] * j[1];
-            h[2] += j[0] * j[2];
-            h[3] += j[1] * j[1];
-            h[4] += j[1] * j[2];
-            h[5] += j[2] * j[2];
+        // Slots that take no part hold zeros and stay zero.
+        let [j0, j1, j2] = &mut t.hj;
+        for k in 0..SLOTS {
+            let ii = v[k] * inv_s;
+            j0[k] = scale * (gx[k] - ii * jsum[0]);
+            j1[k] = scale * (gy[k] - ii * jsum[1]);
+            j2[k] = scale * (jr[k] - ii * jsum[2]);
+            t.d[k] = v[k] * scale;
         }
+        // upper triangle: 00 01 02 11 12 22
+        let mut h = [
+            lanes_dot(j0, j0),
+            lanes_dot(j0, j1),
+            lanes_dot(j0, j2),
+            lanes_dot(j1, j1),
+            lanes_dot(j1, j2),
+            lanes_dot(j2, j2),
+        ];
         if !rotation {
             // Translation only: decouple θ (its column is zero) so that H stays invertible.
             h[5] = 1.0;
         }
         let hi = inv3_sym(&h)?;
-        for i in 0..n {
-            let j = t.hj[i];
-            t.hj[i] = [
-                hi[0] * j[0] + hi[1] * j[1] + hi[2] * j[2],
-                hi[1] * j[0] + hi[3] * j[1] + hi[4] * j[2],
-                hi[2] * j[0] + hi[4] * j[1] + hi[5] * j[2],
-            ];
+        for k in 0..SLOTS {
+            let (a, b, c) = (j0[k], j1[k], j2[k]);
+            j0[k] = hi[0] * a + hi[1] * b + hi[2] * c;
+            j1[k] = hi[1] * a + hi[3] * b + hi[4] * c;
+            j2[k] = hi[2] * a + hi[4] * b + hi[5] * c;
         }
         Some(t)
     }
 }
 
 /// Inverse of a symmetric 3×3 matrix given by its upper triangle (00 01 02 11 12 22).
-#[inline]
+#[inline(always)]
 fn inv3_sym(h: &[f32; 6]) -> Option<[f32; 6]> {
     let (a, b, c, d, e, f) = (h[0], h[1], h[2], h[3], h[4], h[5]);
     let c00 = d * f - e * e;
@@ -210,18 +440,16 @@ fn inv3_sym(h: &[f32; 6]) -> Option<[f32; 6]> {
     ])
 }
 
-/// Pattern points whose offsets differ from the first one's by whole pixels (Pattern51: 1 px
-/// apart, Pattern52: 2 px) all share one set of bilinear weights at any translation, so a
-/// sample is four loads at precomputed index offsets and three multiply-adds, with no
-/// per-point rounding or bounds test. Built per image width by [`Grid::for_width`].
-#[derive(Clone, Copy)]
+/// Pattern points whose offsets differ from the first one's by whole pixels (Pattern52: 2 px
+/// apart) all share one set of bilinear weights at any translation, so a sample is four loads
+/// at precomputed index offsets and three multiply-adds, with no per-point rounding or bounds
+/// test. Built per image width by [`Grid::for_width`].
+#[derive(Clone, Copy, Debug)]
 struct Grid {
     /// Integer offsets `(dx, dy)` of each point from point 0.
     d: [(i32, i32); MAX_PATTERN],
     /// `dy·width + dx` for the current width.
     off: [isize; MAX_PATTERN],
-    /// Largest `|q|` of the pattern plus a little: the disc that must lie inside the image.
-    radius: f32,
 }
 
 impl Grid {
@@ -236,19 +464,13 @@ impl Grid {
             }
             d[i] = (dx as i32, dy as i32);
         }
-        let radius = pattern
-            .iter()
-            .map(|q| q[0] * q[0] + q[1] * q[1])
-            .fold(0.0f32, f32::max)
-            .sqrt()
-            + 1e-3;
         Some(Grid {
             d,
             off: [0; MAX_PATTERN],
-            radius,
         })
     }
 
+    #[inline(always)]
     fn for_width(mut self, n: usize, width: usize) -> Grid {
         for i in 0..n {
             let (dx, dy) = self.d[i];
@@ -256,55 +478,48 @@ impl Grid {
         }
         self
     }
-
-    /// Index of point 0's top-left neighbour and the shared weights at `p + q0`; `None` unless
-    /// the whole pattern around `p` keeps [`BORDER`] from the edges.
-    #[inline(always)]
-    fn base(&self, img: &ImageF32, p: [f32; 2], q0: [f32; 2]) -> Option<(usize, f32, f32)> {
-        if !img.contains(p[0], p[1], BORDER + self.radius) {
-            return None;
-        }
-        let (x, y) = (p[0] + q0[0], p[1] + q0[1]);
-        let (ix, iy) = (x.floor(), y.floor());
-        Some((iy as usize * img.width + ix as usize, x - ix, y - iy))
-    }
 }
 
-/// Aligns `tmpl` (on the old image, at offsets `pattern`) into `img`, refining the warp
+/// Aligns `tmpl` (on the old image, at the layout's offsets) into `img`, refining the warp
 /// (`t`: position, `cs`: cos/sin of the rotation) by up to `max_iterations` Gauss–Newton steps
 /// and keeping the iterate with the smallest mean squared residual (inverse-compositional steps
 /// are not guaranteed to descend). `false` if tracking failed.
-#[inline]
+#[inline(always)]
 fn align_level(
     img: &ImageF32,
     tmpl: &Template,
-    pattern: &[[f32; 2]],
+    lay: &Layout,
     grid: Option<&Grid>,
     t: &mut [f32; 2],
     cs: &mut [f32; 2],
     p: &TrackParams,
 ) -> bool {
-    let n = tmpl.n;
-    let mut vals = [0.0f32; MAX_PATTERN];
-    let mut ok = [false; MAX_PATTERN];
+    let n = lay.n;
+    let mut vals = [0.0f32; SLOTS];
+    let mut ok = [0.0f32; SLOTS];
     let mut best = (f32::INFINITY, *t, *cs);
-    // Radius of the pattern: when the whole disc is inside, no point needs a bounds test.
-    let radius = pattern
-        .iter()
-        .map(|q| q[0] * q[0] + q[1] * q[1])
-        .fold(0.0f32, f32::max)
-        .sqrt()
-        + 1e-3;
+    let complete = tmpl.nv == lay.npat;
     for it in 0..=p.max_iterations {
         let (c, s) = (cs[0], cs[1]);
-        let mut sum = 0.0f32;
-        let mut nv = 0usize;
-        // translation only (the coarse levels): the grid's shared weights
-        let fast = match grid {
-            Some(g) if tmpl.nv == n && *cs == [1.0, 0.0] => g.base(img, *t, pattern[0]),
-            _ => None,
-        };
-        if let (Some((b, fx, fy)), Some(g)) = (fast, grid) {
+        let nv;
+        // When the whole disc is inside, no point needs a bounds test.
+        let inside = complete && img.contains(t[0], t[1], BORDER + lay.radius);
+        let upright = *cs == [1.0, 0.0];
+        if inside && upright && lay.block {
+            // translation only (the coarse levels, or no rotation): the block, row-wise
+            sample_block(img, [t[0] + lay.q[0][0], t[1] + lay.q[0][1]], &mut vals);
+            for (v, m) in vals.iter_mut().zip(&lay.mask) {
+                *v *= m;
+            }
+            if it == 0 {
+                ok = lay.mask;
+            }
+            nv = lay.npat;
+        } else if let (true, true, Some(g)) = (inside, upright, grid) {
+            // translation only: the grid's shared weights
+            let (x, y) = (t[0] + lay.q[0][0], t[1] + lay.q[0][1]);
+            let (ix, iy) = (x.floor(), y.floor());
+            let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
             let w = img.width;
             let d = &img.data;
             for (v, off) in vals[..n].iter_mut().zip(&g.off[..n]) {
@@ -313,58 +528,45 @@ fn align_level(
                 let top = a + fx * (bb - a);
                 let bot = c + fx * (e - c);
                 *v = top + fy * (bot - top);
-                sum += *v;
             }
-            ok[..n].fill(true);
-            nv = n;
-        } else if tmpl.nv == n && img.contains(t[0], t[1], BORDER + radius) {
-            for i in 0..n {
-                let q = pattern[i];
-                let x = c * q[0] - s * q[1] + t[0];
-                let y = s * q[0] + c * q[1] + t[1];
-                let v = img.interp(x, y);
-                vals[i] = v;
-                sum += v;
-            }
-            ok[..n].fill(true);
+            ok[..n].fill(1.0);
             nv = n;
         } else {
+            let mut cnt = 0;
             for i in 0..n {
-                let q = pattern[i];
+                let q = lay.q[i];
                 let x = c * q[0] - s * q[1] + t[0];
                 let y = s * q[0] + c * q[1] + t[1];
-                if tmpl.valid[i] && img.contains(x, y, BORDER) {
-                    let v = img.interp(x, y);
-                    vals[i] = v;
-                    ok[i] = true;
-                    sum += v;
-                    nv += 1;
+                if tmpl.valid[i] != 0.0 && (inside || img.contains(x, y, BORDER)) {
+                    vals[i] = img.interp(x, y);
+                    ok[i] = 1.0;
+                    cnt += 1;
                 } else {
-                    ok[i] = false;
+                    vals[i] = 0.0;
+                    ok[i] = 0.0;
                 }
             }
+            nv = cnt;
         }
+        let sum = lanes_sum(&vals);
         let positive = sum > f32::EPSILON;
-        if 2 * nv <= n || !positive {
+        if 2 * nv <= lay.npat || !positive {
             if it == 0 {
                 return false;
             }
             break;
         }
         let scale = nv as f32 / sum;
-        let mut inc = [0.0f32; 3];
-        let mut r2 = 0.0f32;
-        for i in 0..n {
-            if ok[i] {
-                let r = vals[i] * scale - tmpl.d[i];
-                r2 += r * r;
-                let hj = &tmpl.hj[i];
-                inc[0] -= hj[0] * r;
-                inc[1] -= hj[1] * r;
-                inc[2] -= hj[2] * r;
-            }
+        let mut r = [0.0f32; SLOTS];
+        for k in 0..SLOTS {
+            r[k] = (vals[k] * scale - tmpl.d[k]) * ok[k];
         }
-        let r2 = r2 / nv as f32;
+        let r2 = lanes_dot(&r, &r) / nv as f32;
+        let inc = [
+            -lanes_dot(&tmpl.hj[0], &r),
+            -lanes_dot(&tmpl.hj[1], &r),
+            -lanes_dot(&tmpl.hj[2], &r),
+        ];
         if r2 < best.0 {
             best = (r2, *t, *cs);
         }
@@ -378,17 +580,25 @@ fn align_level(
         }
         // W ← W · exp(inc), exp of se(2): (R(θ), V(θ) ν).
         let th = inc[2];
-        let (sn, cn) = th.sin_cos();
-        let (a, b) = if th.abs() < 1e-4 {
-            (1.0 - th * th / 6.0, 0.5 * th)
+        let (vx, vy);
+        if th == 0.0 {
+            // translation only: exp is the identity on the rotation
+            (vx, vy) = (inc[0], inc[1]);
+            t[0] += c * vx - s * vy;
+            t[1] += s * vx + c * vy;
         } else {
-            (sn / th, (1.0 - cn) / th)
-        };
-        let vx = a * inc[0] - b * inc[1];
-        let vy = b * inc[0] + a * inc[1];
-        t[0] += c * vx - s * vy;
-        t[1] += s * vx + c * vy;
-        *cs = [c * cn - s * sn, s * cn + c * sn];
+            let (sn, cn) = th.sin_cos();
+            let (a, b) = if th.abs() < 1e-4 {
+                (1.0 - th * th / 6.0, 0.5 * th)
+            } else {
+                (sn / th, (1.0 - cn) / th)
+            };
+            vx = a * inc[0] - b * inc[1];
+            vy = b * inc[0] + a * inc[1];
+            t[0] += c * vx - s * vy;
+            t[1] += s * vx + c * vy;
+            *cs = [c * cn - s * sn, s * cn + c * sn];
+        }
         if !img.contains(t[0], t[1], BORDER) {
             return false;
         }
@@ -416,8 +626,25 @@ pub fn track(
     pattern: &[[f32; 2]],
     p: &TrackParams,
 ) -> Option<[f32; 2]> {
+    let lay = Layout::new(pattern);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above).
+        return unsafe { track_avx2(old, new, p_old, guess, &lay, p) };
+    }
+    track_impl(old, new, p_old, guess, &lay, p)
+}
+
+#[inline(always)]
+fn track_impl(
+    old: &Pyramid,
+    new: &Pyramid,
+    p_old: [f32; 2],
+    guess: [f32; 2],
+    lay: &Layout,
+    p: &TrackParams,
+) -> Option<[f32; 2]> {
     let top = p.levels.min(old.levels.len() - 1).min(new.levels.len() - 1);
-    let grid = Grid::new(pattern);
     let sc = 1.0 / (1u32 << top) as f32;
     let mut t = [guess[0] * sc, guess[1] * sc];
     let mut cs = [1.0f32, 0.0];
@@ -427,11 +654,12 @@ pub fn track(
         }
         let sc = 1.0 / (1u32 << l) as f32;
         let po = [p_old[0] * sc, p_old[1] * sc];
-        let g_old = grid.map(|g| g.for_width(pattern.len(), old.levels[l].width));
+        let (wo, wn) = (old.levels[l].width, new.levels[l].width);
+        let g_old = lay.grid.map(|g| g.for_width(lay.n, wo));
         let Some(tmpl) = Template::new(
             &old.levels[l],
             po,
-            pattern,
+            lay,
             g_old.as_ref(),
             l < p.rotation_levels,
         ) else {
@@ -446,15 +674,15 @@ pub fn track(
             }
             continue;
         }
-        let g_new = match (grid, &g_old) {
-            (Some(_), Some(go)) if new.levels[l].width == old.levels[l].width => Some(*go),
-            (Some(g), _) => Some(g.for_width(pattern.len(), new.levels[l].width)),
+        let g_new = match (lay.grid, &g_old) {
+            (Some(_), Some(go)) if wn == wo => Some(*go),
+            (Some(g), _) => Some(g.for_width(lay.n, wn)),
             _ => None,
         };
         if !align_level(
             &new.levels[l],
             &tmpl,
-            pattern,
+            lay,
             g_new.as_ref(),
             &mut t,
             &mut cs,
@@ -476,14 +704,72 @@ pub fn track_fb(
     pattern: &[[f32; 2]],
     p: &TrackParams,
 ) -> Option<[f32; 2]> {
-    let fwd = track(old, new, p_old, guess, pattern, p)?;
+    track_fb_layout(old, new, p_old, guess, &Layout::new(pattern), p)
+}
+
+/// [`track_fb`] with the pattern's [`Layout`] built once.
+pub fn track_fb_layout(
+    old: &Pyramid,
+    new: &Pyramid,
+    p_old: [f32; 2],
+    guess: [f32; 2],
+    lay: &Layout,
+    p: &TrackParams,
+) -> Option<[f32; 2]> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above).
+        return unsafe { track_fb_avx2(old, new, p_old, guess, lay, p) };
+    }
+    track_fb_impl(old, new, p_old, guess, lay, p)
+}
+
+#[inline(always)]
+fn track_fb_impl(
+    old: &Pyramid,
+    new: &Pyramid,
+    p_old: [f32; 2],
+    guess: [f32; 2],
+    lay: &Layout,
+    p: &TrackParams,
+) -> Option<[f32; 2]> {
+    let fwd = track_impl(old, new, p_old, guess, lay, p)?;
     let back_guess = [
         fwd[0] - (guess[0] - p_old[0]),
         fwd[1] - (guess[1] - p_old[1]),
     ];
-    let back = track(new, old, fwd, back_guess, pattern, p)?;
+    let back = track_impl(new, old, fwd, back_guess, lay, p)?;
     let (dx, dy) = (back[0] - p_old[0], back[1] - p_old[1]);
     (dx * dx + dy * dy < p.max_recovered_dist2).then_some(fwd)
+}
+
+// The same code compiled for AVX2 (wider vectors for the 64-slot loops), chosen at run time.
+// Neither build fuses multiply-adds and both sum in the same order: results are bit for bit
+// the same.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn track_avx2(
+    old: &Pyramid,
+    new: &Pyramid,
+    p_old: [f32; 2],
+    guess: [f32; 2],
+    lay: &Layout,
+    p: &TrackParams,
+) -> Option<[f32; 2]> {
+    track_impl(old, new, p_old, guess, lay, p)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn track_fb_avx2(
+    old: &Pyramid,
+    new: &Pyramid,
+    p_old: [f32; 2],
+    guess: [f32; 2],
+    lay: &Layout,
+    p: &TrackParams,
+) -> Option<[f32; 2]> {
+    track_fb_impl(old, new, p_old, guess, lay, p)
 }
 
 #[cfg(test)]
@@ -517,39 +803,34 @@ mod tests {
         img
     }
 
-    /// The shared-weight grid sampling equals per-point bilinear sampling: templates and
-    /// aligned positions agree to f32 rounding; a non-grid pattern has no grid.
+    /// The block and shared-weight grid layouts equal per-point bilinear sampling: templates
+    /// and aligned positions agree to f32 rounding; Pattern51 takes the block, Pattern52 the
+    /// grid and Pattern50 neither.
     #[test]
-    fn grid_sampling_equals_per_point_sampling() {
+    fn fast_layouts_equal_per_point_sampling() {
         let img = noise_image(120, 90, 3);
         let moved = noise_image(120, 90, 3);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         for pat in [Pattern::Pattern51, Pattern::Pattern52] {
             let pattern = pat.points();
-            let g = Grid::new(&pattern)
-                .expect("a grid pattern")
-                .for_width(pattern.len(), 120);
+            let fast = Layout::new(&pattern);
+            let plain = Layout::build(&pattern, false);
+            assert_eq!(fast.block, pat == Pattern::Pattern51);
+            assert_eq!(fast.grid.is_some(), pat == Pattern::Pattern52);
+            let g = fast.grid.map(|g| g.for_width(fast.n, 120));
             for _ in 0..200 {
                 let p = [rng.random_range(12.0..108.0), rng.random_range(12.0..78.0)];
                 for rotation in [false, true] {
-                    let a = Template::new(&img, p, &pattern, Some(&g), rotation).unwrap();
-                    let b = Template::new(&img, p, &pattern, None, rotation).unwrap();
+                    let a = Template::new(&img, p, &fast, g.as_ref(), rotation).unwrap();
+                    let b = Template::new(&img, p, &plain, None, rotation).unwrap();
                     assert_eq!(a.nv, b.nv);
                     // H⁻¹Jᵀ rows come from differences of large sums: compare on their scale
-                    let scale = b.hj[..pattern.len()]
-                        .iter()
-                        .flatten()
-                        .fold(0.0f32, |m, v| m.max(v.abs()));
-                    for i in 0..pattern.len() {
-                        assert!((a.d[i] - b.d[i]).abs() < 1e-4 * b.d[i].abs().max(1.0));
-                        for k in 0..3 {
+                    let scale = b.hj.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+                    for (i, &k) in fast.slot_of[..pattern.len()].iter().enumerate() {
+                        assert!((a.d[k] - b.d[i]).abs() < 1e-4 * b.d[i].abs().max(1.0));
+                        for r in 0..3 {
                             let tol = 1e-3 * scale;
-                            assert!(
-                                (a.hj[i][k] - b.hj[i][k]).abs() < tol,
-                                "{:?} {:?}",
-                                a.hj[i],
-                                b.hj[i]
-                            );
+                            assert!((a.hj[r][k] - b.hj[r][i]).abs() < tol);
                         }
                     }
                     let start = [
@@ -565,8 +846,8 @@ mod tests {
                     };
                     let (mut ta, mut ca) = (start, [1.0f32, 0.0]);
                     let (mut tb, mut cb) = (start, [1.0f32, 0.0]);
-                    let ra = align_level(&moved, &a, &pattern, Some(&g), &mut ta, &mut ca, &params);
-                    let rb = align_level(&moved, &b, &pattern, None, &mut tb, &mut cb, &params);
+                    let ra = align_level(&moved, &a, &fast, g.as_ref(), &mut ta, &mut ca, &params);
+                    let rb = align_level(&moved, &b, &plain, None, &mut tb, &mut cb, &params);
                     assert_eq!(ra, rb);
                     if ra {
                         assert!((ta[0] - tb[0]).abs() < 1e-3 && (ta[1] - tb[1]).abs() < 1e-3);
@@ -574,6 +855,7 @@ mod tests {
                 }
             }
         }
-        assert!(Grid::new(&Pattern::Pattern50.points()).is_none());
+        let l50 = Layout::new(&Pattern::Pattern50.points());
+        assert!(!l50.block && l50.grid.is_none());
     }
 }
