@@ -4,20 +4,28 @@
 //! - `data`, static VIO ([`static_init`]): the IMU at rest over the last second (a motion test
 //!   on the accelerometer spread and the mean rotation rate) gives the gravity direction
 //!   (roll, pitch; yaw and position 0) and the gyro bias, with zero velocity;
+//! - `data`, dynamic VIO ([`crate::dyninit`], Dong-Si & Mourikis 2012 as in OpenVINS): when
+//!   static initialization refuses because of motion, a linear solve over the last
+//!   `dynamic.window_s` of frames (bearings of every camera, gyro-integrated rotations) gives
+//!   gravity in the first frame and its velocity, with the |g| constraint; the back end starts
+//!   at the newest frame of the window. Needs the frames: [`Initializer::try_init_frame`] and
+//!   the cameras ([`Initializer::set_rig`]);
 //! - VO: the first frame at the identity (or at the ground-truth pose with `gt`).
 //!
-//! Dynamic VIO initialization (a platform moving from the start) is not implemented: with
-//! `data` such a run waits for a rest window, and [`InitMode::DataOrGt`] falls back to the
-//! ground truth when none comes within `wait_s`; the report's events say which happened.
+//! Static initialization is preferred (tried first at every frame). [`InitMode::DataOrGt`]
+//! falls back to the ground truth after `wait_s` (plus the dynamic window when dynamic
+//! initialization can run) without either; the report's events say which happened.
 
+use crate::dyninit::{DynamicBuffer, DynamicInitConfig, InitRig};
 use geometry::{SE3, SO3, Scalar};
 use imu::NavState;
-use measurement::ImuSample;
+use measurement::{FeatureFrame, ImuSample};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use trajectory::NavStateRecord;
 
 /// Static-initialization parameters (the IMU at rest).
+/// (`dynamic` holds the dynamic initialization's parameters.)
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StaticInitConfig {
@@ -32,8 +40,11 @@ pub struct StaticInitConfig {
     /// At rest: the mean specific force within this of standard gravity, m/s².
     pub max_gravity_error: f64,
     /// With a ground-truth fallback ([`InitMode::DataOrGt`]): seconds of frames without a rest
-    /// window before the ground truth is used.
+    /// window before the ground truth is used (plus `dynamic.window_s` when dynamic
+    /// initialization can run).
     pub wait_s: f64,
+    /// Dynamic initialization (the platform moving), tried when the motion test refuses.
+    pub dynamic: DynamicInitConfig,
 }
 
 impl Default for StaticInitConfig {
@@ -44,6 +55,7 @@ impl Default for StaticInitConfig {
             max_gyro_mean: 0.2,
             max_gravity_error: 1.0,
             wait_s: 1.0,
+            dynamic: DynamicInitConfig::default(),
         }
     }
 }
@@ -152,16 +164,20 @@ pub struct Initialized<S: Scalar> {
     pub how: String,
 }
 
-/// The initialization both back ends use: give it the IMU samples and each frame time until
-/// it returns a state.
+/// The initialization both back ends use: give it the IMU samples and each frame (time and
+/// observations, [`Initializer::try_init_frame`]) until it returns a state.
 #[derive(Clone, Debug)]
 pub struct Initializer {
     mode: InitMode,
     gt: Option<GroundTruth>,
     cfg: StaticInitConfig,
     first_t: Option<i64>,
-    /// The last reason static initialization was refused.
+    /// The last reason initialization was refused.
     last_refusal: Option<String>,
+    /// Cameras for dynamic initialization ([`Initializer::set_rig`]).
+    rig: Option<InitRig>,
+    /// Frames of the dynamic-initialization window.
+    dyn_buf: DynamicBuffer,
 }
 
 impl From<Option<GroundTruth>> for Initializer {
@@ -183,7 +199,15 @@ impl Initializer {
             cfg,
             first_t: None,
             last_refusal: None,
+            rig: None,
+            dyn_buf: DynamicBuffer::default(),
         }
+    }
+
+    /// The cameras (models, `T_i_c`) and gravity magnitude dynamic initialization uses; each
+    /// back end sets them from its rig.
+    pub fn set_rig(&mut self, rig: InitRig) {
+        self.rig = Some(rig);
     }
 
     /// The mode.
@@ -196,17 +220,41 @@ impl Initializer {
         self.gt.as_ref()
     }
 
-    /// Why static initialization was last refused.
+    /// Why initialization was last refused (static, then dynamic).
     pub fn last_refusal(&self) -> Option<&str> {
         self.last_refusal.as_deref()
     }
 
     /// Tries to initialize at frame time `t_ns` (IMU clock) with the samples so far (time-
-    /// sorted; ignored for VO). `None`: not yet (the frame gets no estimate).
+    /// sorted; ignored for VO). `None`: not yet (the frame gets no estimate). Without the
+    /// frame there is no dynamic initialization ([`Initializer::try_init_frame`]).
     pub fn try_init<S: Scalar>(
         &mut self,
         imu: &[ImuSample],
         t_ns: i64,
+        vo: bool,
+    ) -> Option<Initialized<S>> {
+        self.try_init_inner(imu, t_ns, None, vo)
+    }
+
+    /// [`Initializer::try_init`] with the frame's observations: buffers it for dynamic
+    /// initialization, tried when static initialization refuses because of motion (needs
+    /// [`Initializer::set_rig`]). `t_ns` is the frame's IMU time (the back end's clock).
+    pub fn try_init_frame<S: Scalar>(
+        &mut self,
+        imu: &[ImuSample],
+        t_ns: i64,
+        frame: &FeatureFrame,
+        vo: bool,
+    ) -> Option<Initialized<S>> {
+        self.try_init_inner(imu, t_ns, Some(frame), vo)
+    }
+
+    fn try_init_inner<S: Scalar>(
+        &mut self,
+        imu: &[ImuSample],
+        t_ns: i64,
+        frame: Option<&FeatureFrame>,
         vo: bool,
     ) -> Option<Initialized<S>> {
         let first = *self.first_t.get_or_insert(t_ns);
@@ -237,38 +285,77 @@ impl Initializer {
                 how: format!("VO: first frame at the identity pose at {t_ns} ns{gt_note}"),
             });
         }
-        match static_init(imu, t_ns, &self.cfg) {
-            Ok(s) => Some(Initialized {
-                how: format!(
-                    "static initialization at {t_ns} ns ({:.2} s after the first frame{gt_note}): \
-                     IMU at rest, gravity direction and gyro bias [{:.4}, {:.4}, {:.4}] rad/s",
-                    (t_ns - first) as f64 * 1e-9,
-                    s.bias_gyro.x,
-                    s.bias_gyro.y,
-                    s.bias_gyro.z
-                ),
-                state: s.cast(),
-            }),
-            Err(why) => {
-                let waited = (t_ns - first) as f64 * 1e-9;
-                let fallback = self.mode == InitMode::DataOrGt && waited >= self.cfg.wait_s;
-                let r = if fallback {
-                    self.gt.as_ref().and_then(|g| {
-                        from_gt(
-                            g,
-                            &format!(
-                                " (no rest window in the first {waited:.2} s: {why}; dynamic \
-                                 initialization is not implemented)"
-                            ),
-                        )
-                    })
-                } else {
-                    None
-                };
-                self.last_refusal = Some(why);
-                r
+        let dcfg = self.cfg.dynamic;
+        let dynamic = match (&self.rig, frame) {
+            (Some(rig), Some(f)) if dcfg.enabled => {
+                self.dyn_buf.push(imu, t_ns, f, rig, &dcfg);
+                true
             }
-        }
+            _ => false,
+        };
+        let waited = (t_ns - first) as f64 * 1e-9;
+        let why = match static_init(imu, t_ns, &self.cfg) {
+            Ok(s) => {
+                self.dyn_buf.clear();
+                return Some(Initialized {
+                    how: format!(
+                        "static initialization at {t_ns} ns ({waited:.2} s after the first \
+                         frame{gt_note}): IMU at rest, gravity direction and gyro bias \
+                         [{:.4}, {:.4}, {:.4}] rad/s",
+                        s.bias_gyro.x, s.bias_gyro.y, s.bias_gyro.z
+                    ),
+                    state: s.cast(),
+                });
+            }
+            Err(why) => why,
+        };
+        let why = match (dynamic, why.starts_with("moving"), &self.rig) {
+            (true, true, Some(rig)) => match self.dyn_buf.solve(rig, &dcfg) {
+                Ok(d) => {
+                    self.dyn_buf.clear();
+                    let v = d.state.vel_w;
+                    return Some(Initialized {
+                        how: format!(
+                            "dynamic initialization at {t_ns} ns ({waited:.2} s after the first \
+                             frame{gt_note}) over {} frames ({:.2} s), {} features: gravity \
+                             error {:.3} m/s² (unconstrained |g| − |g|), parallax {:.1}°, \
+                             velocity [{:.3}, {:.3}, {:.3}] m/s ({:.3} m/s), gyro bias 0",
+                            d.frames,
+                            d.span_s,
+                            d.features,
+                            d.gravity_error,
+                            d.parallax_deg,
+                            v.x,
+                            v.y,
+                            v.z,
+                            v.norm()
+                        ),
+                        state: d.state.cast(),
+                    });
+                }
+                Err(dwhy) => format!("{why}; {dwhy}"),
+            },
+            _ => why,
+        };
+        let wait = self.cfg.wait_s + if dynamic { dcfg.window_s } else { 0.0 };
+        let fallback = self.mode == InitMode::DataOrGt && waited >= wait;
+        let r = if fallback {
+            let note = if dynamic {
+                "dynamic initialization refused too"
+            } else {
+                "dynamic initialization needs the frames and cameras"
+            };
+            self.gt.as_ref().and_then(|g| {
+                from_gt(
+                    g,
+                    &format!(" (no rest window in the first {waited:.2} s: {why}; {note})"),
+                )
+            })
+        } else {
+            None
+        };
+        self.last_refusal = Some(why);
+        r
     }
 }
 

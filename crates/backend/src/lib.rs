@@ -13,10 +13,12 @@ use measurement::{FeatureFrame, ImuSample};
 use std::collections::BTreeMap;
 
 mod diagnostics;
+pub mod dyninit;
 mod init;
 pub mod pipeline;
 pub mod report;
 pub use diagnostics::{Diagnostics, GaugeDeltas, GaugeEntry, StageClock, StageTimes};
+pub use dyninit::{DynamicInitConfig, InitRig};
 pub use init::{
     GroundTruth, InitMode, Initialized, Initializer, StaticInitConfig, rotation_between,
     static_init,

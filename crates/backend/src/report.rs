@@ -370,6 +370,7 @@ impl RunReport {
         let init = |e: &&String| {
             e.starts_with("initialized")
                 || e.starts_with("static initialization")
+                || e.starts_with("dynamic initialization")
                 || e.starts_with("VO: first frame")
         };
         match self.events.iter().find(init) {

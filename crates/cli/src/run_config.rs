@@ -24,12 +24,13 @@ pub enum BackendKind {
 #[serde(rename_all = "lowercase")]
 pub enum InitKind {
     /// Streams: `gt` when the dataset has ground truth, else `data`. Image datasets: `data`,
-    /// falling back to the ground truth when the platform is not at rest within
-    /// `init.wait_s` (there is no dynamic initialization).
+    /// falling back to the ground truth when neither static nor dynamic initialization
+    /// succeeds within `init.wait_s` + `init.dynamic.window_s`.
     Auto,
     /// The first state from the dataset's ground truth.
     Gt,
-    /// From the data (the IMU at rest; VO: the identity).
+    /// From the data (the IMU at rest, else the moving platform over a window of frames; VO:
+    /// the identity).
     Data,
 }
 
@@ -76,7 +77,7 @@ pub struct RunConfig {
     pub filter: filter::FilterConfig,
     /// The front end's parameters (image datasets).
     pub frontend: frontend::FrontEndConfig,
-    /// Static initialization (the IMU at rest).
+    /// Initialization from the data: static (the IMU at rest), `[init.dynamic]` (moving).
     pub init: backend::StaticInitConfig,
 }
 

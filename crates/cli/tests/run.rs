@@ -425,3 +425,85 @@ fn sigint_writes_partial_outputs() {
         .collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+/// Dynamic initialization end to end: a stream and a rendered EuRoC sequence along real EuRoC
+/// motion (V1_02_medium from 20 s on, the MAV already flying), `--init data` on both back
+/// ends: the report says it initialized dynamically within the first 1.5 s, and the ATE stays
+/// within twice (+ 5 mm) that of the run started from the ground truth.
+#[test]
+fn dynamic_initialization_on_a_moving_start() {
+    let Some(src) = shared_data::path("trajectories/euroc_V1_02_medium_gt.tum") else {
+        return;
+    };
+    let d = tempfile::tempdir().unwrap();
+    // the poses from 20 s (50 Hz rows 1000..1700): moving at the first frame
+    let text = std::fs::read_to_string(&src).unwrap();
+    let rows: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    let traj_in = d.path().join("v102_moving.tum");
+    std::fs::write(&traj_in, rows[1000..1700].join("\n") + "\n").unwrap();
+    for (format, secs) in [("stream", "12"), ("euroc", "3")] {
+        let ds = d.path().join(format);
+        let o = rootvio(&[
+            "simulate",
+            "--trajectory",
+            traj_in.to_str().unwrap(),
+            "--out",
+            ds.to_str().unwrap(),
+            "--format",
+            format,
+            "--duration",
+            secs,
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "simulate {format}: {}", stderr(&o));
+        for backend in ["smoother", "filter"] {
+            let mut ate = Vec::new();
+            for init in ["data", "gt"] {
+                let report = d.path().join(format!("{format}-{backend}-{init}.json"));
+                let o = rootvio(&[
+                    "run",
+                    "--dataset",
+                    ds.to_str().unwrap(),
+                    "--backend",
+                    backend,
+                    "--init",
+                    init,
+                    "--report",
+                    report.to_str().unwrap(),
+                    "--quiet",
+                ]);
+                assert!(
+                    o.status.success(),
+                    "{format} {backend} {init}: {}",
+                    stderr(&o)
+                );
+                let out = stdout(&o);
+                let v: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+                ate.push(v["ate"]["rmse_m"].as_f64().unwrap());
+                if init == "data" {
+                    assert!(out.contains("init: dynamic initialization"), "{out}");
+                    // "(0.90 s after the first frame)"
+                    let after: f64 = out
+                        .split("init: dynamic initialization at ")
+                        .nth(1)
+                        .and_then(|s| s.split(" s after").next())
+                        .and_then(|s| s.rsplit('(').next())
+                        .and_then(|s| s.parse().ok())
+                        .unwrap_or_else(|| panic!("{out}"));
+                    assert!(after <= 1.5, "{format} {backend}: {after} s\n{out}");
+                }
+            }
+            eprintln!(
+                "{format} {backend}: ATE data {:.4} m, gt {:.4} m",
+                ate[0], ate[1]
+            );
+            assert!(
+                ate[0] <= 2.0 * ate[1] + 0.005,
+                "{format} {backend}: ATE data {} m vs gt {} m",
+                ate[0],
+                ate[1]
+            );
+        }
+    }
+}

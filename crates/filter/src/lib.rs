@@ -29,7 +29,7 @@ mod tests;
 pub use chi2::chi2_95;
 pub use config::{FilterConfig, UpdateKind};
 
-use backend::{Backend, BackendError, Diagnostics, Estimate, Initializer, StageClock};
+use backend::{Backend, BackendError, Diagnostics, Estimate, InitRig, Initializer, StageClock};
 use camera::Camera;
 use cov::Cov;
 use faer::{Col, Mat};
@@ -342,6 +342,13 @@ impl<S: SqrtScalar> Filter<S> {
         work.hr.reserve(m_max);
         work.hx.reserve(track_rows, n_max);
         work.hx2.reserve(track_rows, n_max);
+        // dynamic initialization unprojects with the same cameras (in f64)
+        let mut init = init;
+        init.set_rig(InitRig {
+            cams: rig.cameras.iter().map(|c| c.camera.clone()).collect(),
+            t_i_c: rig.cameras.iter().map(|c| c.t_i_c).collect(),
+            gravity: cfg.gravity,
+        });
         Ok(Self {
             sigma0: sig,
             noise: imu.noise,
@@ -1135,7 +1142,10 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
             if self.imu_buf.first().is_none_or(|s| s.t_ns > t_imu) {
                 return Ok(None);
             }
-            let Some(init) = self.init.try_init::<S>(&self.imu_buf, t_imu, false) else {
+            let Some(init) = self
+                .init
+                .try_init_frame::<S>(&self.imu_buf, t_imu, frame, false)
+            else {
                 if !self.diag.counters.contains_key("frames_before_init") {
                     let why = self.init.last_refusal().unwrap_or("no data yet");
                     self.diag

@@ -11,7 +11,7 @@ use crate::triangulate::triangulate;
 use crate::window::{
     FULL_DIM, Frame, Frames, GaugePrior, Landmark, Obs, ObsPool, Order, POSE_DIM, SortedMap,
 };
-use backend::{Diagnostics, GaugeDeltas, GaugeEntry, Initializer, StageClock};
+use backend::{Diagnostics, GaugeDeltas, GaugeEntry, InitRig, Initializer, StageClock};
 use factors::InvDistLandmark;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::prelude::{Reborrow, ReborrowMut};
@@ -181,8 +181,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         noise: Option<ImuNoise>,
         vo: bool,
         time_offset_ns: i64,
-        init: Initializer,
+        mut init: Initializer,
     ) -> Self {
+        // dynamic initialization unprojects with the same cameras (in f64)
+        init.set_rig(InitRig {
+            cams: rig.cams.iter().map(|c| c.cast()).collect(),
+            t_i_c: rig.t_i_c.iter().map(|t| t.cast()).collect(),
+            gravity: imu::gravity_w::<f64>().norm(),
+        });
         let pool = (cfg.threads > 1).then(|| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(cfg.threads)
@@ -311,7 +317,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         }
         let mut clock = StageClock::start();
         let state = if self.frames.is_empty() {
-            self.initialize(t)?
+            self.initialize(t, frame)?
         } else {
             self.predict(t)?
         };
@@ -346,10 +352,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         Ok(s)
     }
 
-    /// The first state ([`backend::Initializer`]: ground truth, the IMU at rest, or the
-    /// identity for VO); [`FrameError::NotReady`] until it has one.
-    fn initialize(&mut self, t: i64) -> Result<NavState<S>, FrameError> {
-        match self.init.try_init::<S>(&self.imu_buf, t, self.vo) {
+    /// The first state ([`backend::Initializer`]: ground truth, the IMU at rest, the platform
+    /// moving over a window of frames, or the identity for VO); [`FrameError::NotReady`]
+    /// until it has one.
+    fn initialize(&mut self, t: i64, frame: &FeatureFrame) -> Result<NavState<S>, FrameError> {
+        match self
+            .init
+            .try_init_frame::<S>(&self.imu_buf, t, frame, self.vo)
+        {
             Some(i) => {
                 self.diag.events.push(i.how);
                 Ok(i.state)
