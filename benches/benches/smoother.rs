@@ -23,11 +23,6 @@ struct Row {
     stages: Vec<(String, f64)>,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
-}
-
 fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) -> Row {
     let ds = datasets::Dataset::open(dir).expect("open stream");
     let rig = ds.info().rig.clone().expect("rig");
@@ -48,6 +43,7 @@ fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) 
         time_offset_ns: rig.time_offset_ns,
         stop: None,
         max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
+        keep_estimates: true,
     };
     let mut n = 0usize;
     let items = ds.measurements().unwrap().take_while(move |m| {
@@ -67,11 +63,9 @@ fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) 
         },
     )
     .unwrap();
-    let mut ms = out.frame_ms.clone();
-    let frames = ms.len() as f64;
-    let mean_ms = ms.iter().sum::<f64>() / frames;
-    let median_ms = median(&mut ms);
-    let p95_ms = ms[(ms.len() * 95 / 100).min(ms.len() - 1)];
+    let frames = out.frame_ms.len() as f64;
+    let st = out.frame_ms.stats();
+    let (mean_ms, median_ms, p95_ms) = (st.mean, st.median, st.p95);
     let d = sm.diagnostics();
     let per = |k: &str| d.stages.get(k).map(|s| s.total_ms / frames).unwrap_or(0.0);
     let opt_ms = [

@@ -60,11 +60,68 @@ pub struct Diagnostics {
     /// thinned to at most [`SERIES_CAP`] + 1 evenly spaced samples
     /// ([`Diagnostics::push_series`]).
     pub series: BTreeMap<String, Vec<(i64, f64)>>,
-    /// Human-readable events (initialization, resets), in order.
+    /// Human-readable events (initialization, resets), in order: the first [`EVENTS_CAP`]
+    /// ([`Diagnostics::push_event`]; the rest are counted in `counters["events_dropped"]`).
     pub events: Vec<String>,
+    /// Numerical health: the smallest value over the run of named quantities that must stay
+    /// positive (smallest diagonal of the filter's `U` or `P`, smallest eigenvalue of `P` or of
+    /// the smoother's prior), with how often they were not ([`Diagnostics::track_min`]).
+    pub health: BTreeMap<String, MinTrack>,
     /// Thinning state of `gauge` and of each series (not reported).
     #[serde(skip)]
     thinning: BTreeMap<String, Thinning>,
+}
+
+/// Events kept in [`Diagnostics::events`]; later ones are counted only.
+pub const EVENTS_CAP: usize = 200;
+
+/// The smallest value of a quantity that must stay positive, over a run.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MinTrack {
+    /// Smallest finite value seen (`null` in JSON when there was none).
+    pub min: f64,
+    /// Time of that value, ns.
+    pub t_min_ns: i64,
+    /// The newest value.
+    pub last: f64,
+    /// Values seen.
+    pub samples: u64,
+    /// Values at or below zero (the form lost positive definiteness).
+    pub not_positive: u64,
+    /// Values that were NaN or infinite.
+    pub non_finite: u64,
+}
+
+impl Default for MinTrack {
+    fn default() -> Self {
+        Self {
+            min: f64::INFINITY,
+            t_min_ns: 0,
+            last: f64::NAN,
+            samples: 0,
+            not_positive: 0,
+            non_finite: 0,
+        }
+    }
+}
+
+impl MinTrack {
+    /// Books one value.
+    pub fn push(&mut self, t_ns: i64, v: f64) {
+        self.samples += 1;
+        self.last = v;
+        if !v.is_finite() {
+            self.non_finite += 1;
+            return;
+        }
+        if v <= 0.0 {
+            self.not_positive += 1;
+        }
+        if v < self.min {
+            self.min = v;
+            self.t_min_ns = t_ns;
+        }
+    }
 }
 
 /// Most samples a series (or the gauge record) keeps on the stride, so memory and the report
@@ -147,6 +204,26 @@ impl Diagnostics {
         };
         push_thinned(series, th, SERIES_CAP, (t_ns, v));
     }
+    /// Appends an event, keeping the first [`EVENTS_CAP`] (a run that fails every update stays
+    /// bounded); later ones are counted in `counters["events_dropped"]`.
+    pub fn push_event(&mut self, e: String) {
+        if self.events.len() < EVENTS_CAP {
+            self.events.push(e);
+        } else {
+            self.count("events_dropped", 1);
+        }
+    }
+    /// Books `v` at `t_ns` into the health record `name` ([`MinTrack`]).
+    pub fn track_min(&mut self, name: &str, t_ns: i64, v: f64) {
+        match self.health.get_mut(name) {
+            Some(m) => m.push(t_ns, v),
+            None => {
+                let mut m = MinTrack::default();
+                m.push(t_ns, v);
+                self.health.insert(name.to_string(), m);
+            }
+        }
+    }
     /// Appends a gauge entry, thinned like a series.
     pub fn push_gauge(&mut self, g: GaugeEntry) {
         let th = self.thinning.entry(String::new()).or_default();
@@ -203,6 +280,25 @@ mod tests {
         assert_eq!(d.series["b"].len(), 500);
         assert!(d.series["a"].len() <= SERIES_CAP + 1);
         assert!(d.gauge.len() <= SERIES_CAP + 1 && d.gauge.last().unwrap().t_ns == 4999);
+    }
+
+    #[test]
+    fn events_are_capped_and_health_tracks_the_minimum() {
+        let mut d = Diagnostics::default();
+        for i in 0..EVENTS_CAP + 5 {
+            d.push_event(format!("e{i}"));
+        }
+        assert_eq!(d.events.len(), EVENTS_CAP);
+        assert_eq!(d.events[0], "e0");
+        assert_eq!(d.counters["events_dropped"], 5);
+        for (t, v) in [(1, 3.0), (2, 0.5), (3, f64::NAN), (4, -1e-9), (5, 2.0)] {
+            d.track_min("u", t, v);
+        }
+        let m = d.health["u"];
+        assert_eq!((m.min, m.t_min_ns, m.last), (-1e-9, 4, 2.0));
+        assert_eq!((m.samples, m.not_positive, m.non_finite), (5, 1, 1));
+        let j = serde_json::to_value(MinTrack::default()).unwrap();
+        assert!(j["min"].is_null() && j["samples"] == 0, "{j}");
     }
 }
 

@@ -17,7 +17,10 @@ pub mod dyninit;
 mod init;
 pub mod pipeline;
 pub mod report;
-pub use diagnostics::{Diagnostics, GaugeDeltas, GaugeEntry, StageClock, StageTimes};
+pub mod resources;
+pub use diagnostics::{
+    Diagnostics, EVENTS_CAP, GaugeDeltas, GaugeEntry, MinTrack, StageClock, StageTimes,
+};
 pub use dyninit::{DynamicInitConfig, InitRig};
 pub use init::{
     GroundTruth, InitMode, Initialized, Initializer, StaticInitConfig, rotation_between,
@@ -28,6 +31,7 @@ pub use pipeline::{
     PipelineOutput, Progress, run_pipeline, run_pipeline_with_front,
 };
 pub use report::{RunInfo, RunReport, estimates_trajectory};
+pub use resources::{MsSummary, ResourceSample};
 
 /// The estimate a back end gives for one camera frame (the online, not smoothed, state).
 #[derive(Clone, Debug, PartialEq)]

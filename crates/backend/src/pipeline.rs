@@ -10,6 +10,7 @@
 //! the sequence length; the front end tracks frame k+1 while the back end optimizes frame k), and
 //! [`PipelineMode::SingleThread`] does everything inline (deterministic, for tests).
 
+use crate::resources::{MsSummary, ResourceSampler};
 use crate::{Backend, BackendError, Estimate};
 use geometry::Scalar;
 use measurement::{FeatureFrame, ImageFrame, Measurement};
@@ -75,6 +76,11 @@ pub struct PipelineOptions {
     /// them) and the back end is [reset](Backend::reset), so it initializes again after the
     /// gap instead of integrating across it. `0`: no check.
     pub max_imu_gap_ns: i64,
+    /// Keep every estimate in [`PipelineOutput::estimates`]. A caller that writes the
+    /// estimates as they come (the CLI, through a wrapper around the back end) turns it off,
+    /// so that memory does not grow with the sequence; [`PipelineOutput::estimates_n`] counts
+    /// them either way.
+    pub keep_estimates: bool,
 }
 
 impl Default for PipelineOptions {
@@ -85,6 +91,7 @@ impl Default for PipelineOptions {
             time_offset_ns: 0,
             max_imu_gap_ns: DEFAULT_MAX_IMU_GAP_NS,
             stop: None,
+            keep_estimates: true,
         }
     }
 }
@@ -142,13 +149,17 @@ pub enum PipelineError {
 /// What a run produced.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PipelineOutput<S: Scalar> {
-    /// Estimates in frame order (frames before initialization have none).
+    /// Estimates in frame order (frames before initialization have none); empty unless
+    /// [`PipelineOptions::keep_estimates`].
     pub estimates: Vec<Estimate<S>>,
-    /// Wall time of each [`Backend::add_frame`] call that succeeded, ms, in frame order.
-    pub frame_ms: Vec<f64>,
-    /// Wall time of each [`FrontStage::track`] call, ms, in frame order (empty without a
-    /// front end).
-    pub front_ms: Vec<f64>,
+    /// Estimates the back end returned (kept or not).
+    pub estimates_n: usize,
+    /// Wall time of each [`Backend::add_frame`] call that succeeded, ms (a bounded summary).
+    pub frame_ms: MsSummary,
+    /// Wall time of each [`FrontStage::track`] call, ms (empty without a front end).
+    pub front_ms: MsSummary,
+    /// RSS and back-end ms/frame once per minute of sequence time, and at the end.
+    pub resources: Vec<crate::ResourceSample>,
     /// Frames handed to the back end (including those it rejected).
     pub frames: usize,
     /// IMU samples fed.
@@ -181,8 +192,10 @@ impl<S: Scalar> PipelineOutput<S> {
     fn new() -> Self {
         Self {
             estimates: Vec::new(),
-            frame_ms: Vec::new(),
-            front_ms: Vec::new(),
+            estimates_n: 0,
+            frame_ms: MsSummary::new(),
+            front_ms: MsSummary::new(),
+            resources: Vec::new(),
             frames: 0,
             imu_samples: 0,
             bad_input: 0,
@@ -229,6 +242,7 @@ struct Feeder<'a, S: Scalar, B: Backend<S> + ?Sized> {
     imu_period: Option<i64>,
     /// Frames rejected in a row.
     rejected_in_a_row: u64,
+    resources: ResourceSampler,
     out: PipelineOutput<S>,
     progress: &'a mut dyn FnMut(Progress),
 }
@@ -362,7 +376,13 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
             Ok(e) => {
                 self.rejected_in_a_row = 0;
                 self.out.frame_ms.push(ms);
-                self.out.estimates.extend(e);
+                self.resources.frame(f.t_ns, ms);
+                if let Some(e) = e {
+                    self.out.estimates_n += 1;
+                    if self.opts.keep_estimates {
+                        self.out.estimates.push(e);
+                    }
+                }
             }
             Err(BackendError::BadInput(msg)) => {
                 self.rejected_in_a_row += 1;
@@ -435,7 +455,7 @@ type Item = Result<Measurement, PipelineError>;
 
 /// The front end applied to one item: images become features (timed into `ms`), the rest
 /// passes; without a front end images are [`PipelineError::Images`].
-fn front_item(front: &mut Option<&mut dyn FrontStage>, m: Measurement, ms: &mut Vec<f64>) -> Item {
+fn front_item(front: &mut Option<&mut dyn FrontStage>, m: Measurement, ms: &mut MsSummary) -> Item {
     match (m, front) {
         (Measurement::Images(f), Some(fe)) => {
             let t0 = Instant::now();
@@ -474,6 +494,7 @@ where
         last_imu: None,
         imu_period: None,
         rejected_in_a_row: 0,
+        resources: ResourceSampler::default(),
         out: PipelineOutput::new(),
         progress,
     };
@@ -484,7 +505,7 @@ where
     let stopped = || opts.stop.is_some_and(|s| s.load(Ordering::Relaxed));
     let result = match opts.mode {
         PipelineMode::SingleThread => {
-            let mut front_ms = Vec::new();
+            let mut front_ms = MsSummary::new();
             let r = (|| {
                 for (index, item) in stream.enumerate() {
                     if stopped() {
@@ -526,7 +547,7 @@ where
                         let (tx2, rx2) = crossbeam_channel::bounded::<Item>(capacity);
                         let h = scope.spawn(move || {
                             let mut fe = Some(fe);
-                            let mut ms = Vec::new();
+                            let mut ms = MsSummary::new();
                             for item in rx.iter() {
                                 let item = item.and_then(|m| front_item(&mut fe, m, &mut ms));
                                 let stop = item.is_err();
@@ -574,6 +595,8 @@ where
         }
         r => r,
     };
+    feeder.resources.finish();
+    feeder.out.resources = std::mem::take(&mut feeder.resources.samples);
     feeder.out.wall_s = start.elapsed().as_secs_f64();
     (feeder.out, result.err())
 }
@@ -697,6 +720,7 @@ mod tests {
         time_offset_ns: 0,
         stop: None,
         max_imu_gap_ns: DEFAULT_MAX_IMU_GAP_NS,
+        keep_estimates: true,
     };
 
     #[test]
@@ -796,9 +820,23 @@ mod tests {
         );
         assert_eq!(seen, [1, 2, 3, 4]);
         assert_eq!((out.frames, out.imu_samples, out.bad_input), (4, 10, 0));
-        assert_eq!(out.estimates.len(), 4);
+        assert_eq!((out.estimates.len(), out.estimates_n), (4, 4));
         assert_eq!(out.frame_ms.len(), 4);
         assert_eq!(out.span_ns, Some((0, 100)));
+        // one resource sample at the end (less than a minute of data)
+        assert_eq!(out.resources.len(), 1);
+        assert_eq!(out.resources[0].frames, 4);
+        // estimates not kept: counted only, the rest the same
+        let opts = PipelineOptions {
+            keep_estimates: false,
+            ..SINGLE
+        };
+        let lean = run_pipeline(&mut Fake::new(), ok(stream()), &opts, &mut |_| {}).unwrap();
+        assert_eq!((lean.estimates.len(), lean.estimates_n), (0, 4));
+        assert_eq!(
+            (lean.frames, lean.imu_samples),
+            (out.frames, out.imu_samples)
+        );
         assert!((out.data_s() - 1e-7).abs() < 1e-15);
 
         // a time offset moves the release point: frame 5 + 10 waits for IMU 20

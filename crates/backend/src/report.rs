@@ -4,7 +4,8 @@
 //! the effective configuration.
 
 use crate::pipeline::PipelineOutput;
-use crate::{Diagnostics, Estimate, GaugeEntry};
+use crate::resources::ResourceSample;
+use crate::{Diagnostics, Estimate, GaugeEntry, MinTrack};
 use eval::{AlignMode, AteReport, EvalOptions, NeesReport, RpeReport};
 use geometry::Scalar;
 use nalgebra::Matrix3;
@@ -74,6 +75,44 @@ pub struct Timing {
     pub wall_s: f64,
     /// Duration of the data (first to last measurement), s.
     pub data_s: f64,
+}
+
+/// The `resources` section: the run's memory and time per frame over the sequence.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Resources {
+    /// One sample per minute of sequence time after the first frame, and one at the end.
+    pub per_minute: Vec<ResourceSample>,
+    /// Peak resident set size of the process when the report was built, MiB (`VmHWM`; absent
+    /// off Linux).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mb: Option<f64>,
+    /// Largest RSS of the later samples over the RSS after the first minute (absent for runs
+    /// shorter than two samples or off Linux): 1.1 means 10 % growth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rss_growth_after_first_minute: Option<f64>,
+}
+
+impl Resources {
+    /// From the pipeline's samples, with the peak RSS now.
+    pub fn of(per_minute: &[ResourceSample]) -> Self {
+        let first = per_minute
+            .first()
+            .filter(|s| s.t_s >= crate::resources::RESOURCE_PERIOD_NS as f64 / 1e9)
+            .and_then(|s| s.rss_mb);
+        let later = per_minute
+            .iter()
+            .skip(1)
+            .filter_map(|s| s.rss_mb)
+            .reduce(f64::max);
+        Self {
+            per_minute: per_minute.to_vec(),
+            peak_rss_mb: crate::resources::peak_rss_mb(),
+            rss_growth_after_first_minute: match (first, later) {
+                (Some(a), Some(b)) if a > 0.0 => Some(b / a),
+                _ => None,
+            },
+        }
+    }
 }
 
 /// What ran, for [`RunReport::build`].
@@ -159,6 +198,11 @@ pub struct RunReport {
     pub counters: BTreeMap<String, u64>,
     /// Named time series `(t_ns, value)`.
     pub series: BTreeMap<String, Vec<(i64, f64)>>,
+    /// Numerical health over the run: smallest value of each quantity that must stay
+    /// positive ([`Diagnostics::health`]).
+    pub health: BTreeMap<String, MinTrack>,
+    /// Memory and time per frame over the sequence.
+    pub resources: Resources,
     /// Events in order.
     pub events: Vec<String>,
     /// Reader fault counts.
@@ -228,12 +272,15 @@ pub fn estimates_cov6<S: Scalar>(estimates: &[Estimate<S>]) -> Option<Vec<Stampe
 }
 
 impl RunReport {
-    /// Builds the report; `gt` is the dataset's ground truth (`None`: no evaluation).
+    /// Builds the report; `gt` is the dataset's ground truth (`None`: no evaluation). `est`
+    /// is the estimated trajectory as written (read back from the output file), `None`: from
+    /// [`PipelineOutput::estimates`].
     pub fn build<S: Scalar>(
         info: RunInfo,
         out: &PipelineOutput<S>,
         diag: &Diagnostics,
         gt: Option<&Trajectory>,
+        est: Option<&Trajectory>,
     ) -> Self {
         let frames = out.frames;
         let per_frame = |ms: f64| if frames > 0 { ms / frames as f64 } else { 0.0 };
@@ -252,8 +299,8 @@ impl RunReport {
             })
             .collect();
         let timing = Timing {
-            backend_ms_per_frame: MsStats::of(&out.frame_ms),
-            frontend_ms_per_frame: (!out.front_ms.is_empty()).then(|| MsStats::of(&out.front_ms)),
+            backend_ms_per_frame: out.frame_ms.stats(),
+            frontend_ms_per_frame: (!out.front_ms.is_empty()).then(|| out.front_ms.stats()),
             stages,
             wall_s: out.wall_s,
             data_s: out.data_s(),
@@ -267,12 +314,19 @@ impl RunReport {
         match gt {
             None => eval_error = Some("the dataset has no ground truth".into()),
             Some(gt) => {
-                let est = estimates_trajectory(&out.estimates);
+                let owned;
+                let est = match est {
+                    Some(e) => e,
+                    None => {
+                        owned = estimates_trajectory(&out.estimates);
+                        &owned
+                    }
+                };
                 let opt = EvalOptions {
                     align: info.align,
                     ..EvalOptions::default()
                 };
-                match eval::evaluate(gt, &est, &opt) {
+                match eval::evaluate(gt, est, &opt) {
                     Ok(ev) => {
                         ate = ev.report.ate;
                         rpe = ev.report.rpe;
@@ -285,7 +339,7 @@ impl RunReport {
                         align: info.nees_align,
                         ..EvalOptions::default()
                     };
-                    match eval::evaluate(gt, &est, &opt) {
+                    match eval::evaluate(gt, est, &opt) {
                         Ok(ev) => nees = ev.report.nees,
                         Err(e) => eval_error = Some(format!("NEES: {e}")),
                     }
@@ -303,7 +357,7 @@ impl RunReport {
             partial: info.stopped.is_some(),
             stopped: info.stopped,
             frames,
-            estimates: out.estimates.len(),
+            estimates: out.estimates_n,
             imu_samples: out.imu_samples,
             rejected: out.bad_input,
             backend: info.backend,
@@ -321,6 +375,8 @@ impl RunReport {
             gauge: diag.gauge.clone(),
             counters: diag.counters.clone(),
             series: diag.series.clone(),
+            health: diag.health.clone(),
+            resources: Resources::of(&out.resources),
             events: diag.events.clone(),
             faults: info.faults,
             config: info.config,
@@ -464,8 +520,25 @@ mod tests {
                 .collect(),
         );
         let out = PipelineOutput {
-            frame_ms: vec![1.0; 30],
-            front_ms: Vec::new(),
+            estimates_n: estimates.len(),
+            frame_ms: std::iter::repeat_n(1.0, 30).collect(),
+            front_ms: Default::default(),
+            resources: vec![
+                ResourceSample {
+                    t_s: 60.0,
+                    frames: 20,
+                    backend_ms_per_frame: 1.0,
+                    backend_cpu_ms_per_frame: Some(0.9),
+                    rss_mb: Some(100.0),
+                },
+                ResourceSample {
+                    t_s: 90.0,
+                    frames: 10,
+                    backend_ms_per_frame: 1.0,
+                    backend_cpu_ms_per_frame: None,
+                    rss_mb: Some(105.0),
+                },
+            ],
             frames: 30,
             imu_samples: 300,
             bad_input: 0,
@@ -490,6 +563,7 @@ mod tests {
             min_eig: 1e-9,
         });
         diag.push_series("cond", 1, 2.0);
+        diag.track_min("srf_min_abs_diag_u", 1, 0.25);
         diag.events.push("initialized".into());
         let info = RunInfo {
             dataset: Some("d".into()),
@@ -504,7 +578,7 @@ mod tests {
             front_end: None,
             stopped: None,
         };
-        let r = RunReport::build(info.clone(), &out, &diag, Some(&gt));
+        let r = RunReport::build(info.clone(), &out, &diag, Some(&gt), None);
         let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
         assert_eq!(v["frames"], 30);
         assert_eq!(v["backend"], "smoother");
@@ -533,13 +607,20 @@ mod tests {
         assert_eq!(g["min_eig"], 1e-9);
         assert_eq!(v["series"]["cond"][0], serde_json::json!([1, 2.0]));
         assert_eq!(v["events"][0], "initialized");
+        assert_eq!(v["health"]["srf_min_abs_diag_u"]["min"], 0.25);
+        assert_eq!(v["health"]["srf_min_abs_diag_u"]["not_positive"], 0);
+        let res = &v["resources"];
+        assert_eq!(res["per_minute"][1]["rss_mb"], 105.0);
+        assert_eq!(res["per_minute"][0]["backend_ms_per_frame"], 1.0);
+        assert!((res["rss_growth_after_first_minute"].as_f64().unwrap() - 1.05).abs() < 1e-12);
+        assert_eq!(res["peak_rss_mb"].is_number(), cfg!(target_os = "linux"));
         assert_eq!(v["faults"]["duplicate IMU time stamps"], 2);
         assert_eq!(v["config"]["smoother"]["max_kfs"], 7);
         assert!(v.get("eval_error").is_none());
         assert!(r.summary().contains("30 frames"), "{}", r.summary());
 
         // no ground truth: no ATE, the reason instead
-        let r = RunReport::build(info, &out, &diag, None);
+        let r = RunReport::build(info, &out, &diag, None, None);
         let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
         assert!(v.get("ate").is_none());
         assert!(v["eval_error"].as_str().unwrap().contains("ground truth"));

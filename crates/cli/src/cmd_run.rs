@@ -453,6 +453,8 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         time_offset_ns: rig.time_offset_ns,
         stop: Some(install_interrupt()),
         max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
+        // the estimates go to the output files as they come (EstimateSink), not into memory
+        keep_estimates: false,
     };
     // image datasets go through the front end; measurement streams are features already
     let mut tracker = match info.format {
@@ -462,6 +464,9 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         )),
     };
     let mut stream = ds.measurements().map_err(CliError::msg)?;
+    // the estimates are written as they come: --out-traj, --out-cov and, for the report's
+    // evaluation, a scratch copy read back at the end (memory stays flat over hours of data)
+    let mut sink = EstimateSink::create(a, gt.is_some())?;
     // --mcap-out: the front end logs images and features, a wrapper around the back end the
     // estimates and landmarks, as they come
     let mcap = a
@@ -485,8 +490,12 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         }
         None => backend.as_mut(),
     };
+    let mut streamed = Streamed {
+        inner: stage,
+        sink: &mut sink,
+    };
     let (out, failure) = run_pipeline_with_front(
-        stage,
+        &mut streamed,
         &mut stream,
         tracker.as_mut().map(|t| t as &mut dyn FrontStage),
         &popts,
@@ -506,7 +515,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     bar.finish();
     // nothing estimated: the error alone; otherwise the outputs so far, marked partial
     if let Some(e) = &failure
-        && out.estimates.is_empty()
+        && out.estimates_n == 0
     {
         return Err(CliError::msg(e));
     }
@@ -576,22 +585,36 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         front_end: tracker.as_ref().map(Tracker::summary),
         stopped: stopped.clone(),
     };
-    let report = RunReport::build(
+    let written = sink.finish();
+    // the evaluation reads the estimates back as written: the report's figures are those of
+    // `rootvio eval` on the output
+    let est = match (&gt, &written.eval) {
+        (Some(_), Some(Ok(p))) => Some(trajectory::read_openvins(p).map_err(|e| e.to_string())),
+        (Some(_), Some(Err(e))) => Some(Err(e.clone())),
+        _ => None,
+    };
+    let empty = Trajectory::default();
+    let mut report = RunReport::build(
         run_info,
         &out,
         backend.diagnostics(),
         gt.as_ref().map(|(t, _)| t),
+        Some(est.as_ref().and_then(|r| r.as_ref().ok()).unwrap_or(&empty)),
     );
+    if let Some(Err(e)) = &est {
+        report.ate = None;
+        report.rpe = None;
+        report.nees = None;
+        report.eval_error = Some(format!("the estimates could not be read back: {e}"));
+    }
+    let est = est.and_then(Result::ok).unwrap_or_default();
     print!("{}", report.summary());
     // the recording first (an error in a later output does not lose it); its own error after
     // the other outputs
     let mcap_written = match (mcap, &a.mcap_out) {
         (Some(mut m), Some(p)) => {
             if let Some((g, _)) = &gt {
-                m.log_ground_truth(
-                    g,
-                    &gt_to_estimate(g, &out.estimates, init_gt, cfg.run.align),
-                );
+                m.log_ground_truth(g, &gt_to_estimate(g, &est, init_gt, cfg.run.align));
             }
             let r = m.finish();
             if r.is_ok() {
@@ -602,26 +625,23 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         _ => Ok(()),
     };
     if let Some(p) = &a.out_traj {
-        let traj = backend::report::estimates_trajectory(&out.estimates);
-        write_atomic(p, |tmp| match a.out_traj_format {
-            OutTrajFormat::Tum => trajectory::write_tum(tmp, &traj).map_err(CliError::msg),
-            OutTrajFormat::Openvins => {
-                trajectory::write_openvins(tmp, &traj).map_err(CliError::msg)
-            }
-        })?;
+        written
+            .traj
+            .expect("created with --out-traj")
+            .map_err(CliError::Msg)?
+            .commit()?;
         println!("trajectory written to {}", p.display());
     }
     if let Some(p) = &a.out_cov {
-        let covs = backend::report::estimates_cov6(&out.estimates).ok_or_else(|| {
-            CliError::Msg(format!(
+        let cov = written.cov.expect("created with --out-cov");
+        if written.n == 0 || written.n_cov < written.n {
+            return Err(CliError::Msg(format!(
                 "--out-cov {}: the {} back end gives no pose covariance",
                 p.display(),
                 backend.name()
-            ))
-        })?;
-        write_atomic(p, |tmp| {
-            trajectory::write_openvins_cov6(tmp, &covs).map_err(CliError::msg)
-        })?;
+            )));
+        }
+        cov.map_err(CliError::Msg)?.commit()?;
         println!("covariances written to {}", p.display());
     }
     if let Some(p) = &a.report {
@@ -634,12 +654,11 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     if let Some(dir) = &a.plot {
         let mut files = Vec::new();
         if let Some((g, _)) = &gt {
-            let traj = backend::report::estimates_trajectory(&out.estimates);
             let opt = eval::EvalOptions {
                 align: cfg.run.align,
                 ..Default::default()
             };
-            let ev = eval::evaluate(g, &traj, &opt).map_err(CliError::msg)?;
+            let ev = eval::evaluate(g, &est, &opt).map_err(CliError::msg)?;
             files.extend(eval::plot::write_plots(&ev, dir).map_err(CliError::msg)?);
         }
         let d = backend.diagnostics();
@@ -666,7 +685,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     match (failure, out.interrupted) {
         (Some(e), _) => Err(CliError::Msg(format!(
             "{e}; the outputs hold the {} estimates before it, marked partial",
-            out.estimates.len()
+            out.estimates_n
         ))),
         (None, true) => Err(CliError::Interrupted(format!(
             "stopped after {} frames; the outputs hold what was estimated, marked partial",
@@ -697,21 +716,20 @@ fn install_interrupt() -> &'static std::sync::atomic::AtomicBool {
 /// The ground truth's frame into the estimate's (for `--mcap-out`): the identity when the run
 /// started from the ground truth, else the inverse of the report's alignment (identity when
 /// the alignment cannot be computed).
-fn gt_to_estimate<S: SqrtScalar>(
+fn gt_to_estimate(
     gt: &Trajectory,
-    est: &[backend::Estimate<S>],
+    traj: &Trajectory,
     init_gt: bool,
     align: AlignMode,
 ) -> geometry::SE3<f64> {
     if init_gt {
         return geometry::SE3::identity();
     }
-    let traj = backend::report::estimates_trajectory(est);
     let opt = eval::EvalOptions {
         align,
         ..Default::default()
     };
-    match eval::evaluate(gt, &traj, &opt) {
+    match eval::evaluate(gt, traj, &opt) {
         // p_gt = R p_est + t (s = 1 for se3 / posyaw)
         Ok(ev) => geometry::SE3::new(ev.series.alignment.r, ev.series.alignment.t).inverse(),
         Err(_) => geometry::SE3::identity(),
@@ -728,6 +746,254 @@ pub(crate) fn temp_path(path: &Path) -> Result<PathBuf, CliError> {
     tmp_name.push(name);
     tmp_name.push(format!(".tmp-{}", std::process::id()));
     Ok(path.with_file_name(tmp_name))
+}
+
+/// An output written through a temporary file (like [`write_atomic`]) while the run goes on:
+/// [`TempOut::commit`] renames it into place; dropped uncommitted, the temporary file goes.
+struct TempOut {
+    tmp: PathBuf,
+    path: PathBuf,
+    done: bool,
+}
+
+impl TempOut {
+    fn new(path: &Path) -> Result<Self, CliError> {
+        Ok(Self {
+            tmp: temp_path(path)?,
+            path: path.to_path_buf(),
+            done: false,
+        })
+    }
+
+    /// A scratch file in the system's temporary folder, removed when dropped.
+    fn scratch(what: &str) -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let tmp =
+            std::env::temp_dir().join(format!("rootvio-{what}-{}-{nanos}.txt", std::process::id()));
+        Self {
+            path: tmp.clone(),
+            tmp,
+            done: false,
+        }
+    }
+
+    fn commit(mut self) -> Result<(), CliError> {
+        std::fs::rename(&self.tmp, &self.path)
+            .map_err(|e| CliError::Msg(format!("{}: {e}", self.path.display())))?;
+        self.done = true;
+        Ok(())
+    }
+}
+
+impl Drop for TempOut {
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+/// One output the estimates stream into; the first write error is kept and ends the writing.
+struct Streaming<W> {
+    w: Option<W>,
+    out: TempOut,
+    err: Option<String>,
+}
+
+impl<W> Streaming<W> {
+    fn put(&mut self, f: impl FnOnce(&mut W) -> trajectory::Result<()>) {
+        if let Some(w) = self.w.as_mut()
+            && let Err(e) = f(w)
+        {
+            self.err = Some(e.to_string());
+            self.w = None;
+        }
+    }
+}
+
+/// Where the estimates go as the back end gives them: `--out-traj` (in its format),
+/// `--out-cov`, and an OpenVINS copy with covariances that the report's evaluation reads back
+/// (when there is ground truth). Nothing per estimate stays in memory.
+struct EstimateSink {
+    traj: Option<Streaming<trajectory::PoseWriter>>,
+    with_cov: bool,
+    cov: Option<Streaming<trajectory::Cov6Writer>>,
+    eval: Option<Streaming<trajectory::PoseWriter>>,
+    n: usize,
+    n_cov: usize,
+}
+
+/// What [`EstimateSink::finish`] leaves: the outputs, complete under their temporary names,
+/// for [`TempOut::commit`]; the scratch copy for the evaluation (or why it failed).
+struct Written {
+    traj: Option<Result<TempOut, String>>,
+    cov: Option<Result<TempOut, String>>,
+    eval: Option<Result<PathBuf, String>>,
+    /// Keeps the scratch copy until the end of the run.
+    _eval_file: Option<TempOut>,
+    n: usize,
+    n_cov: usize,
+}
+
+impl EstimateSink {
+    fn create(a: &RunArgs, eval: bool) -> Result<Self, CliError> {
+        let pose_writer = |out: TempOut, format| -> Result<_, CliError> {
+            let w = trajectory::PoseWriter::create(&out.tmp, format).map_err(CliError::msg)?;
+            Ok(Streaming {
+                w: Some(w),
+                out,
+                err: None,
+            })
+        };
+        let traj = match &a.out_traj {
+            Some(p) => Some(pose_writer(
+                TempOut::new(p)?,
+                match a.out_traj_format {
+                    OutTrajFormat::Tum => trajectory::Format::Tum,
+                    OutTrajFormat::Openvins => trajectory::Format::OpenVins,
+                },
+            )?),
+            None => None,
+        };
+        let cov = match &a.out_cov {
+            Some(p) => {
+                let out = TempOut::new(p)?;
+                let w = trajectory::Cov6Writer::create(&out.tmp).map_err(CliError::msg)?;
+                Some(Streaming {
+                    w: Some(w),
+                    out,
+                    err: None,
+                })
+            }
+            None => None,
+        };
+        let eval = if eval {
+            Some(pose_writer(
+                TempOut::scratch("estimates"),
+                trajectory::Format::OpenVins,
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            with_cov: a.out_traj_format == OutTrajFormat::Openvins,
+            traj,
+            cov,
+            eval,
+            n: 0,
+            n_cov: 0,
+        })
+    }
+
+    fn put<S: SqrtScalar>(&mut self, e: &backend::Estimate<S>) {
+        let p = trajectory::StampedPose {
+            t_ns: e.t_ns,
+            pose: e.state.t_w_i.cast(),
+        };
+        let r = p.pose.r.matrix();
+        let pc = e
+            .pose_cov
+            .as_ref()
+            .map(|c| backend::report::pose_cov(&r, c));
+        self.n += 1;
+        self.n_cov += usize::from(pc.is_some());
+        let write = |w: &mut trajectory::PoseWriter, cov: bool| match (&pc, cov) {
+            (Some(c), true) => w.write_with_cov(&p, c),
+            _ => w.write(&p),
+        };
+        let with_cov = self.with_cov;
+        if let Some(t) = self.traj.as_mut() {
+            t.put(|w| write(w, with_cov));
+        }
+        if let Some(t) = self.eval.as_mut() {
+            t.put(|w| write(w, true));
+        }
+        if let (Some(t), Some(c)) = (self.cov.as_mut(), &e.pose_cov) {
+            let c6 = trajectory::StampedCov6 {
+                t_ns: e.t_ns,
+                cov: backend::report::pose_cov6(&r, c),
+            };
+            t.put(|w| w.write(&c6));
+        }
+    }
+
+    /// Flushes every output; a write error is the error of that output (`--out-traj` and
+    /// `--out-cov`: returned when it is committed, see [`Written`]).
+    fn finish(self) -> Written {
+        fn done<W>(
+            s: Option<Streaming<W>>,
+            fin: impl FnOnce(W) -> trajectory::Result<()>,
+        ) -> Option<(TempOut, Option<String>)> {
+            let mut s = s?;
+            if let Some(w) = s.w.take()
+                && let Err(e) = fin(w)
+            {
+                s.err.get_or_insert(e.to_string());
+            }
+            Some((s.out, s.err))
+        }
+        let failed = |o: Option<(TempOut, Option<String>)>| {
+            // an error drops the temporary file
+            o.map(|(out, err)| match err {
+                Some(e) => Err(e),
+                None => Ok(out),
+            })
+        };
+        let traj = failed(done(self.traj, trajectory::PoseWriter::finish));
+        let cov = failed(done(self.cov, trajectory::Cov6Writer::finish));
+        let (eval, eval_file) = match done(self.eval, trajectory::PoseWriter::finish) {
+            Some((out, None)) => (Some(Ok(out.tmp.clone())), Some(out)),
+            Some((out, Some(e))) => (Some(Err(e)), Some(out)),
+            None => (None, None),
+        };
+        Written {
+            traj,
+            cov,
+            eval,
+            _eval_file: eval_file,
+            n: self.n,
+            n_cov: self.n_cov,
+        }
+    }
+}
+
+/// The back end with its estimates streamed into an [`EstimateSink`].
+struct Streamed<'a, S: SqrtScalar> {
+    inner: &'a mut dyn Backend<S>,
+    sink: &'a mut EstimateSink,
+}
+
+impl<S: SqrtScalar> Backend<S> for Streamed<'_, S> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn variant(&self) -> String {
+        self.inner.variant()
+    }
+    fn add_imu(&mut self, sample: &measurement::ImuSample) -> Result<(), backend::BackendError> {
+        self.inner.add_imu(sample)
+    }
+    fn add_frame(
+        &mut self,
+        frame: &measurement::FeatureFrame,
+    ) -> Result<Option<backend::Estimate<S>>, backend::BackendError> {
+        let r = self.inner.add_frame(frame);
+        if let Ok(Some(e)) = &r {
+            self.sink.put(e);
+        }
+        r
+    }
+    fn reset(&mut self, why: &str) {
+        self.inner.reset(why)
+    }
+    fn diagnostics(&self) -> &backend::Diagnostics {
+        self.inner.diagnostics()
+    }
+    fn landmarks(&self) -> Vec<nalgebra::Vector3<f64>> {
+        self.inner.landmarks()
+    }
 }
 
 /// Writes `path` through a temporary file in the same folder, renamed into place when complete

@@ -266,6 +266,11 @@ fn filter_openvins_outputs_give_the_reports_nees() {
             e["nees"]["ori"].as_f64().unwrap(),
             e["nees"]["pos"].as_f64().unwrap(),
         ];
+        // the report evaluates the estimates as written (read back), so `eval` on the
+        // OpenVINS file gives its figures exactly; the TUM + 6×6 pair to rounding
+        if i == 0 {
+            assert_eq!(got, want, "eval NEES vs report");
+        }
         for (g, w) in got.iter().zip(&want) {
             assert!(
                 (g - w).abs() <= 1e-6 * w.abs(),
@@ -406,6 +411,14 @@ fn sigint_writes_partial_outputs() {
     assert!(frames > 0 && frames < 3000, "{frames} frames");
     let est = trajectory::read_tum(&traj).unwrap();
     assert_eq!(est.len() as u64, v["estimates"].as_u64().unwrap());
+    // the estimates streamed into temporary files, all renamed or removed
+    let left: Vec<String> = std::fs::read_dir(d.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-"))
+        .collect();
+    assert!(left.is_empty(), "temporary files left: {left:?}");
     // the recording holds one pose per estimate
     let buf = std::fs::read(&rec).unwrap();
     let s = mcap::Summary::read(&buf).unwrap().unwrap();

@@ -90,6 +90,9 @@ pub struct FilterConfig {
     pub fej: bool,
     /// Record cond(F) per update in the diagnostics (an SVD-free diagonal estimate).
     pub record_cond: bool,
+    /// Take the covariance's smallest eigenvalue every this many frames for the report's
+    /// health record (0: never; an O(n³) decomposition that allocates).
+    pub health_eig_every: u64,
 }
 
 impl Default for FilterConfig {
@@ -123,6 +126,7 @@ impl Default for FilterConfig {
             max_depth_m: 60.0,
             fej: true,
             record_cond: true,
+            health_eig_every: crate::cov::HEALTH_EIG_EVERY,
         }
     }
 }

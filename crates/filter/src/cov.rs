@@ -599,6 +599,66 @@ impl<S: SqrtScalar> Cov<S> {
         out
     }
 
+    /// Books the form's numerical health into `diag.health` after an update (frame `frame`):
+    /// every frame the smallest diagonal, `srf_min_abs_diag_u` (`|U_ii|`; `P = UᵀU` is singular
+    /// iff one is zero) or `ekf_min_diag_p` (`P_ii`), NaN when an entry is not finite; every
+    /// [`HEALTH_EIG_EVERY`] frames `cov_rel_min_eig`, `λ_min / λ_max` of `P` in f64 (SRF: from
+    /// the singular values of `U`, never negative; EKF: from `P`'s eigenvalues), counting
+    /// `counters["cov_indefinite"]` when below [`INDEFINITE_REL`]. `P` is singular by
+    /// construction right after cloning (the newest clone is a copy of the IMU pose), so its
+    /// smallest eigenvalue is rounding noise around zero; an f32 EKF's goes negative.
+    /// `eig_every` = 0 turns the eigenvalue check off (it allocates; the counting-allocator
+    /// test does so); the SRIF books `srif_min_abs_diag_r` (`Λ = RᵀR`).
+    pub fn track_health(
+        &self,
+        diag: &mut backend::Diagnostics,
+        t_ns: i64,
+        frame: u64,
+        eig_every: u64,
+    ) {
+        let eig = eig_every > 0 && frame.is_multiple_of(eig_every);
+        let (name, min, finite, rel) = match self {
+            Cov::Srf { u, .. } => {
+                let n = u.ncols();
+                let finite = (0..n).all(|j| (0..=j).all(|i| u[(i, j)].f64().is_finite()));
+                let min = (0..n)
+                    .map(|i| u[(i, i)].f64().abs())
+                    .fold(f64::INFINITY, f64::min);
+                let rel =
+                    (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue_jtj(u.as_ref()));
+                ("srf_min_abs_diag_u", min, finite, rel)
+            }
+            Cov::Ekf { p } => {
+                let n = p.ncols();
+                let finite = (0..n).all(|j| (0..n).all(|i| p[(i, j)].f64().is_finite()));
+                let min = (0..n)
+                    .map(|i| p[(i, i)].f64())
+                    .fold(f64::INFINITY, f64::min);
+                let rel = (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue(p.as_ref()));
+                ("ekf_min_diag_p", min, finite, rel)
+            }
+            Cov::Srif(f) => {
+                let r = &f.r;
+                let n = r.ncols();
+                let finite = (0..n).all(|j| (0..=j).all(|i| r[(i, j)].f64().is_finite()));
+                let min = (0..n)
+                    .map(|i| r[(i, i)].f64().abs())
+                    .fold(f64::INFINITY, f64::min);
+                let rel =
+                    (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue_jtj(r.as_ref()));
+                ("srif_min_abs_diag_r", min, finite, rel)
+            }
+        };
+        diag.track_min(name, t_ns, if finite { min } else { f64::NAN });
+        if eig {
+            let rel = rel.unwrap_or(f64::NAN);
+            if rel < INDEFINITE_REL {
+                diag.count("cov_indefinite", 1);
+            }
+            diag.track_min("cov_rel_min_eig", t_ns, rel);
+        }
+    }
+
     /// The full covariance `P` (f64).
     pub fn covariance(&self) -> Vec<Vec<f64>> {
         self.marginal(0, self.dim())
@@ -628,6 +688,14 @@ fn dense_mahalanobis(
     })?;
     Ok(rr.dot(&c.solve(&rr)))
 }
+
+/// The covariance's smallest eigenvalue is taken every this many frames by default (an O(n³)
+/// decomposition, see [`Cov::track_health`]; `FilterConfig::health_eig_every`).
+pub const HEALTH_EIG_EVERY: u64 = 100;
+
+/// `λ_min / λ_max` below this counts as indefinite (`counters["cov_indefinite"]`): beyond the
+/// f64 eigen solver's own error on a singular `P` (about 1e-15), within f32 rounding (1e-7).
+pub const INDEFINITE_REL: f64 = -1e-10;
 
 /// Largest row count of [`small_mahalanobis`] (SLAM re-observations, short MSCKF tracks).
 const SMALL_ROWS: usize = 4;

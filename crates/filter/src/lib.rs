@@ -987,9 +987,7 @@ impl<S: SqrtScalar> Filter<S> {
                 }
                 Err(e) => {
                     self.diag.count("update_failed", 1);
-                    self.diag
-                        .events
-                        .push(format!("{t_imu}: update failed: {e}"));
+                    self.diag.push_event(format!("{t_imu}: update failed: {e}"));
                 }
             }
         }
@@ -1149,8 +1147,7 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
                 if !self.diag.counters.contains_key("frames_before_init") {
                     let why = self.init.last_refusal().unwrap_or("no data yet");
                     self.diag
-                        .events
-                        .push(format!("waiting to initialize at {t_imu} ns: {why}"));
+                        .push_event(format!("waiting to initialize at {t_imu} ns: {why}"));
                 }
                 self.diag.count("frames_before_init", 1);
                 return Ok(None);
@@ -1160,7 +1157,7 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
             self.x_fej = (s0.t_w_i.t, s0.vel_w);
             self.initialized = true;
             self.t_init_ns = t_imu;
-            self.diag.events.push(init.how);
+            self.diag.push_event(init.how);
             // first clone without propagation
             self.propagate_and_clone(t_imu)?;
             for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
@@ -1184,6 +1181,14 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
         self.process(frame, t_imu)?;
         self.frames += 1;
         self.record_calibration(t_imu);
+        let mut clock = StageClock::start();
+        self.cov.track_health(
+            &mut self.diag,
+            t_imu,
+            self.frames,
+            self.cfg.health_eig_every,
+        );
+        clock.lap(&mut self.diag, "health");
         if !(self.x.t_w_i.t.iter().all(|v| v.finite())) {
             return Err(BackendError::Fatal("state is not finite".into()));
         }
@@ -1203,7 +1208,7 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
         self.tracks.clear();
         self.cov = Cov::from_sigmas(&self.sigma0, self.cfg.update);
         self.diag.count("resets", 1);
-        self.diag.events.push(format!("reset: {why}"));
+        self.diag.push_event(format!("reset: {why}"));
     }
 
     fn diagnostics(&self) -> &Diagnostics {

@@ -64,6 +64,8 @@ fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> Vec<(usize, usiz
     let cfg = FilterConfig {
         update: kind,
         max_slam,
+        // the health record's eigenvalue check every 100 frames allocates (an SVD)
+        health_eig_every: 0,
         ..FilterConfig::default()
     };
     let mut f = Filter::<f32>::new(cfg, &rig, Some(GroundTruth::new(rows))).unwrap();

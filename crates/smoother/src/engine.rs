@@ -27,6 +27,11 @@ use sqrt::marg::{RankThreshold, SqrtPrior};
 use sqrt::rcs::{Rcs, RcsWorkspace, SolveWorkspace, accumulate, solve_damped};
 use std::sync::Mutex;
 
+/// A Hessian-form prior whose `λ_min / λ_max` is below this is counted as indefinite
+/// (`counters["prior_indefinite"]`): far beyond the f64 eigen solver's own error (about 1e-15
+/// relative, what a singular but semidefinite `H` shows), within f32 rounding (1e-7).
+pub const PRIOR_INDEFINITE_REL: f64 = -1e-10;
+
 /// Why a frame could not be processed.
 #[derive(Debug, Clone, PartialEq)]
 pub enum FrameError {
@@ -266,7 +271,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         fresh.rng_state = self.rng_state;
         fresh.diag = std::mem::take(&mut self.diag);
         fresh.diag.count("resets", 1);
-        fresh.diag.events.push(format!("reset: {why}"));
+        fresh.diag.push_event(format!("reset: {why}"));
         *self = fresh;
     }
 
@@ -361,7 +366,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             .try_init_frame::<S>(&self.imu_buf, t, frame, self.vo)
         {
             Some(i) => {
-                self.diag.events.push(i.how);
+                self.diag.push_event(i.how);
                 Ok(i.state)
             }
             None => {
@@ -1580,6 +1585,20 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             }
         };
         let ((d, random), min_eig) = (de, min_eig);
+        // numerical health of the prior: λ_min / λ_max of H_m over the run (the square-root
+        // form from the singular values of J, on J's row space, which cannot go negative; the
+        // Hessian form from H's eigenvalues, negative when f32 rounding made it indefinite)
+        let rel = match &prior.form {
+            PriorForm::Sqrt { j, .. } => sqrt::gauge::relative_min_eigenvalue_jtj(j.as_ref()),
+            PriorForm::Hessian { h, .. } => {
+                let v = sqrt::gauge::relative_min_eigenvalue(h.as_ref());
+                if v < PRIOR_INDEFINITE_REL {
+                    self.diag.count("prior_indefinite", 1);
+                }
+                v
+            }
+        };
+        self.diag.track_min("prior_rel_min_eig", t_ns, rel);
         self.diag.push_gauge(GaugeEntry {
             t_ns,
             de: GaugeDeltas {

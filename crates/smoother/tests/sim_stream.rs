@@ -61,6 +61,7 @@ fn run<S: sqrt::SqrtScalar>(
         time_offset_ns: rig.time_offset_ns,
         stop: None,
         max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
+        keep_estimates: true,
     };
     let mut corrupt = corrupt;
     let items = ds.measurements().unwrap().map(|m| {

@@ -53,6 +53,54 @@ pub fn min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
     }
 }
 
+/// `λ_min / λ_max` of a symmetric matrix (lower triangle read), in f64: negative when it is
+/// indefinite, about ±1e-15 when singular (the eigen solver's own error), NaN when the solver
+/// fails, the matrix is empty or zero.
+pub fn relative_min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
+    let n = h.nrows();
+    let a = Mat::<f64>::from_fn(n, n, |r, c| {
+        if r >= c {
+            h[(r, c)].f64()
+        } else {
+            h[(c, r)].f64()
+        }
+    });
+    match a.self_adjoint_eigenvalues(Side::Lower) {
+        Ok(v) if !v.is_empty() => {
+            let (lo, hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            if hi > 0.0 { lo / hi } else { f64::NAN }
+        }
+        _ => f64::NAN,
+    }
+}
+
+/// `(σ_min / σ_max)²` of a square-root factor `J` over its `min(rows, cols)` singular values:
+/// `λ_min / λ_max` of `JᵀJ` on the row space of `J` (all of it when `J` has full column rank),
+/// without forming `JᵀJ`, so without squaring the rounding error; in f64. Never negative, 0 when
+/// `J` lost rank; NaN when the SVD fails or `J` is empty or zero.
+pub fn relative_min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
+    let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
+    match j64.singular_values() {
+        Ok(v) if !v.is_empty() => {
+            let (lo, hi) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            if hi > 0.0 {
+                (lo / hi).powi(2)
+            } else {
+                f64::NAN
+            }
+        }
+        _ => f64::NAN,
+    }
+}
+
 /// Smallest eigenvalue of `JᵀJ` with the product formed in f64.
 pub fn min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
     let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());

@@ -23,8 +23,8 @@ pub use read::{
 };
 pub use text::{format_seconds, parse_seconds_ns};
 pub use write::{
-    PoseWriter, write_euroc, write_euroc_states, write_kitti, write_openvins, write_openvins_cov6,
-    write_tum,
+    Cov6Writer, PoseWriter, write_euroc, write_euroc_states, write_kitti, write_openvins,
+    write_openvins_cov6, write_tum,
 };
 
 use geometry::SE3;

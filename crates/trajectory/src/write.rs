@@ -177,21 +177,54 @@ pub fn write_openvins(path: &Path, traj: &Trajectory) -> Result<()> {
     write_all(path, Format::OpenVins, traj)
 }
 
+/// Incremental writer of an OpenVINS 6×6 covariance file (see [`write_openvins_cov6`]).
+pub struct Cov6Writer {
+    path: PathBuf,
+    out: BufWriter<File>,
+    line: String,
+}
+
+impl Cov6Writer {
+    /// Creates (truncates) `path`.
+    pub fn create(path: &Path) -> Result<Self> {
+        let f = File::create(path).map_err(|e| TrajectoryError::io(path, e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            out: BufWriter::new(f),
+            line: String::with_capacity(512),
+        })
+    }
+
+    /// Writes one covariance.
+    pub fn write(&mut self, c: &StampedCov6) -> Result<()> {
+        use std::fmt::Write as _;
+        self.line.clear();
+        self.line.push_str(&format_seconds(c.t_ns));
+        for r in 0..6 {
+            for k in r..6 {
+                // Writing into a String cannot fail.
+                let _ = write!(self.line, " {:e}", c.cov[r][k]);
+            }
+        }
+        writeln!(self.out, "{}", self.line).map_err(|e| TrajectoryError::io(&self.path, e))
+    }
+
+    /// Flushes the file.
+    pub fn finish(mut self) -> Result<()> {
+        self.out
+            .flush()
+            .map_err(|e| TrajectoryError::io(&self.path, e))
+    }
+}
+
 /// Writes an OpenVINS 6×6 covariance file (`t` in seconds and the 21 values of the upper
 /// triangle, row by row, of the `[θ, p]` covariance), as [`crate::read_openvins_cov6`] reads.
 pub fn write_openvins_cov6(path: &Path, covs: &[StampedCov6]) -> Result<()> {
-    let f = File::create(path).map_err(|e| TrajectoryError::io(path, e))?;
-    let mut out = BufWriter::new(f);
+    let mut w = Cov6Writer::create(path)?;
     for c in covs {
-        let mut line = format_seconds(c.t_ns);
-        for r in 0..6 {
-            for k in r..6 {
-                line.push_str(&format!(" {:e}", c.cov[r][k]));
-            }
-        }
-        writeln!(out, "{line}").map_err(|e| TrajectoryError::io(path, e))?;
+        w.write(c)?;
     }
-    out.flush().map_err(|e| TrajectoryError::io(path, e))
+    w.finish()
 }
 
 /// Writes KITTI poses (3×4 row-major) and, with `times`, a times file (seconds, 9 decimals).
