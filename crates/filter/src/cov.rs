@@ -14,9 +14,9 @@ use sqrt::filter::ekf::{
 };
 use sqrt::filter::{
     CloneSource, CloneSpec, FilterError, hut_into, mahalanobis_in_place, mahalanobis_scratch,
-    marginalize_in_place, marginalize_scratch, propagate_stack_into, slam_initialize_in_place,
-    slam_initialize_scratch, srf_update_llt_in_place, srf_update_llt_scratch,
-    srf_update_pqr_in_place, srf_update_pqr_scratch, touched_cols,
+    marginalize_in_place, marginalize_scratch, propagate_in_place, propagate_scratch,
+    slam_initialize_in_place, slam_initialize_scratch, srf_update_llt_in_place,
+    srf_update_llt_scratch, srf_update_pqr_in_place, srf_update_pqr_scratch, touched_cols,
 };
 
 /// Square-root or covariance form.
@@ -251,21 +251,10 @@ impl<S: SqrtScalar> Cov<S> {
                     at,
                     source: CloneSource::Propagated,
                 };
-                let a = spare;
-                propagate_stack_into(a, u.as_ref(), phi, w_half, Some(&spec));
-                if let Some((c, j)) = td {
-                    debug_assert!(c < at);
-                    for (k, &jk) in j.iter().enumerate() {
-                        for i in 0..a.nrows() {
-                            let v = a[(i, c)];
-                            a[(i, at + k)] += jk * v;
-                        }
-                    }
-                }
-                let (r, c) = a.shape();
-                let st = buf.stack(marginalize_scratch::<S>(r, c, Par::Seq));
-                marginalize_in_place(a, &[], Par::Seq, st);
-                std::mem::swap(u, a);
+                let (n, ni) = (u.nrows(), phi.nrows());
+                let st = buf.stack(propagate_scratch::<S>(n, ni, 6, Par::Seq));
+                let couple = td.as_ref().map(|(c, j)| (*c, &j[..]));
+                propagate_in_place(u, spare, phi, w_half, Some(&spec), couple, Par::Seq, st);
             }
             Cov::Ekf { p } => {
                 ekf_propagate(p, phi, q);

@@ -28,7 +28,7 @@ mod tests;
 
 pub use propagate::{
     CloneSource, CloneSpec, marginalize_in_place, marginalize_scratch, propagate_clone_marginalize,
-    propagate_qr, propagate_stack, propagate_stack_into,
+    propagate_in_place, propagate_qr, propagate_scratch, propagate_stack, propagate_stack_into,
 };
 pub use qr::{Pqr, pqr, pqr_apply, staircase_qr_in_place, staircase_qr_scratch};
 pub use slam::{SlamInit, slam_initialize, slam_initialize_in_place, slam_initialize_scratch};

@@ -171,6 +171,43 @@ pub fn propagate_qr<S: SqrtScalar>(
     propagate_clone_marginalize(u, phi, w_half, clone, &[])
 }
 
+/// Workspace of [`propagate_in_place`] for `n` states, `ni` IMU states and `nc` cloned ones.
+pub fn propagate_scratch<S: SqrtScalar>(n: usize, ni: usize, nc: usize, par: Par) -> StackReq {
+    marginalize_scratch::<S>(n + ni, n + nc, par)
+}
+
+/// Seed 000 eq. 18 in place: the propagation(-with-cloning) stack goes into `spare`, is
+/// triangularized by one staircase QR and swapped with `u`, so neither allocates once their
+/// capacities suffice (the filter reserves them for its largest state). `couple = (c, j)` adds
+/// `j·δx[c]` to the clone (the time offset: the clone is the pose at `t_cam + t_d`).
+#[allow(clippy::too_many_arguments)]
+pub fn propagate_in_place<S: SqrtScalar>(
+    u: &mut Mat<S>,
+    spare: &mut Mat<S>,
+    phi: MatRef<'_, S>,
+    w_half: MatRef<'_, S>,
+    clone: Option<&CloneSpec>,
+    couple: Option<(usize, &[S])>,
+    par: Par,
+    stack: &mut MemStack,
+) {
+    propagate_stack_into(spare, u.as_ref(), phi, w_half, clone);
+    if let (Some(cs), Some((c, j))) = (clone, couple) {
+        assert!(
+            c < cs.at && j.len() == cs.src.len(),
+            "coupling column {c} after the clone"
+        );
+        for (k, &jk) in j.iter().enumerate() {
+            for i in 0..spare.nrows() {
+                let v = spare[(i, c)];
+                spare[(i, cs.at + k)] += jk * v;
+            }
+        }
+    }
+    marginalize_in_place(spare, &[], par, stack);
+    std::mem::swap(u, spare);
+}
+
 /// Algorithm 1 of seed 000: propagation with cloning (QR skipped) followed by the marginalization
 /// of the states `drop` (indices of the cloned state) in a single staircase QR.
 pub fn propagate_clone_marginalize<S: SqrtScalar>(

@@ -482,6 +482,47 @@ fn check_propagation<S: SqrtScalar>() {
             "{} {source:?} propagate+clone rel {e:e}",
             S::NAME
         );
+        // in place (buffers swapped): the same factor, also when `u` and the spare are reused
+        let mut ui = us.clone();
+        let mut spare = Mat::<S>::zeros(3, 3);
+        let mut buf =
+            faer::dyn_stack::MemBuffer::new(propagate_scratch::<S>(n, 15, 6, faer::Par::Seq));
+        propagate_in_place(
+            &mut ui,
+            &mut spare,
+            phis.as_ref(),
+            whs.as_ref(),
+            Some(&spec),
+            None,
+            faer::Par::Seq,
+            faer::dyn_stack::MemStack::new(&mut buf),
+        );
+        assert!(back(ui.as_ref()) == up, "{source:?} propagate_in_place");
+        // with a coupling `j·δx[c]` of the clone: the EKF's P with the clone's rows/columns
+        // augmented by j·P[c, ·]
+        let (c, j) = (15, [0.3, -0.2, 0.1, 0.05, 0.02, -0.04]);
+        let mut uc = us.clone();
+        let jc = j.map(S::c);
+        propagate_in_place(
+            &mut uc,
+            &mut spare,
+            phis.as_ref(),
+            whs.as_ref(),
+            Some(&spec),
+            Some((c, &jc[..])),
+            faer::Par::Seq,
+            faer::dyn_stack::MemStack::new(&mut buf),
+        );
+        let mut t = M64::zeros(n + 6, n + 6);
+        for i in 0..n + 6 {
+            t[(i, i)] = 1.0;
+        }
+        for (k, &jk) in j.iter().enumerate() {
+            t[(at + k, c)] = jk;
+        }
+        let pc = &t * &p_ref * t.transpose();
+        let e = rel(utu(&back(uc.as_ref())).as_ref(), pc.as_ref());
+        assert!(e < tol::<S>(), "{source:?} coupled clone {e:e}");
         // Algorithm 1: + marginalize the oldest clone (followed by the features) in the same QR
         let oldest: Vec<usize> = (at + 18..at + 24).collect();
         let um = back(
