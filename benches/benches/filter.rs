@@ -8,7 +8,7 @@
 //! figures are without `-march=native`, as is the default build here).
 //! `FILTER_BENCH_FRAMES=N` limits the frames per run (default: all).
 
-use backend::{Backend, GroundTruth, PipelineMode, PipelineOptions, run_pipeline};
+use backend::{Backend, GroundTruth};
 use filter::{Filter, FilterConfig, UpdateKind};
 use std::path::{Path, PathBuf};
 
@@ -32,55 +32,20 @@ const STAGES: [&str; 7] = [
 ];
 
 fn run<S: sqrt::SqrtScalar>(dir: &Path, kind: UpdateKind, max_frames: usize) -> Row {
-    let ds = datasets::Dataset::open(dir).expect("open stream");
-    let rig = ds.info().rig.clone().expect("rig");
-    let rows = trajectory::read_euroc_states(ds.info().ground_truth.as_ref().unwrap()).unwrap();
-    let gt = trajectory::Trajectory::from_poses(
-        rows.iter()
-            .map(|r| trajectory::StampedPose {
-                t_ns: r.t_ns,
-                pose: r.pose,
-            })
-            .collect(),
-    );
+    let (ds, rig, rows, gt) = rootvio_benches::stream_truth(dir);
     let cfg = FilterConfig {
         update: kind,
         ..FilterConfig::default()
     };
     let mut f = Filter::<S>::new(cfg, &rig, Some(GroundTruth::new(rows))).unwrap();
-    let opts = PipelineOptions {
-        mode: PipelineMode::SingleThread,
-        vo: false,
-        time_offset_ns: rig.time_offset_ns,
-        stop: None,
-        max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
-        keep_estimates: true,
-    };
-    let mut n = 0usize;
-    let items = ds.measurements().unwrap().take_while(move |m| {
-        if let Ok(measurement::Measurement::Features(_)) = m {
-            n += 1;
-        }
-        n <= max_frames
-    });
-    let out = run_pipeline(&mut f, items, &opts, &mut |_| {}).unwrap();
-    let est = backend::estimates_trajectory(&out.estimates);
-    let ev = eval::evaluate(
-        &gt,
-        &est,
-        &eval::EvalOptions {
-            align: eval::AlignMode::Se3,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let (out, ate_m) = rootvio_benches::run_stream(&mut f, &ds, &rig, &gt, max_frames);
     let frames = out.frame_ms.len() as f64;
     let st = out.frame_ms.stats();
     let d = f.diagnostics();
     let per = |k: &str| d.stages.get(k).map(|s| s.total_ms / frames).unwrap_or(0.0);
     Row {
         name: format!("{} {}", kind.label(), S::NAME),
-        ate_m: ev.report.ate.unwrap().rmse_m,
+        ate_m,
         median_ms: st.median,
         mean_ms: st.mean,
         p95_ms: st.p95,

@@ -8,7 +8,7 @@
 //! once with `RUSTFLAGS="-C target-cpu=native"` for the native figures).
 //! `SMOOTHER_BENCH_FRAMES=N` limits the frames per run (default: all).
 
-use backend::{Backend, GroundTruth, PipelineMode, PipelineOptions, run_pipeline};
+use backend::{Backend, GroundTruth};
 use smoother::{MargKind, OptKind, Smoother, SmootherConfig};
 use std::path::{Path, PathBuf};
 
@@ -24,45 +24,10 @@ struct Row {
 }
 
 fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) -> Row {
-    let ds = datasets::Dataset::open(dir).expect("open stream");
-    let rig = ds.info().rig.clone().expect("rig");
-    let rows = trajectory::read_euroc_states(ds.info().ground_truth.as_ref().unwrap()).unwrap();
-    let gt = trajectory::Trajectory::from_poses(
-        rows.iter()
-            .map(|r| trajectory::StampedPose {
-                t_ns: r.t_ns,
-                pose: r.pose,
-            })
-            .collect(),
-    );
+    let (ds, rig, rows, gt) = rootvio_benches::stream_truth(dir);
     let name = format!("{:?}/{:?} {} {}t", cfg.opt, cfg.marg, S::NAME, cfg.threads).to_lowercase();
     let mut sm = Smoother::<S>::new(cfg, &rig, false, Some(GroundTruth::new(rows))).unwrap();
-    let opts = PipelineOptions {
-        mode: PipelineMode::SingleThread,
-        vo: false,
-        time_offset_ns: rig.time_offset_ns,
-        stop: None,
-        max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
-        keep_estimates: true,
-    };
-    let mut n = 0usize;
-    let items = ds.measurements().unwrap().take_while(move |m| {
-        if let Ok(measurement::Measurement::Features(_)) = m {
-            n += 1;
-        }
-        n <= max_frames
-    });
-    let out = run_pipeline(&mut sm, items, &opts, &mut |_| {}).unwrap();
-    let est = backend::estimates_trajectory(&out.estimates);
-    let ev = eval::evaluate(
-        &gt,
-        &est,
-        &eval::EvalOptions {
-            align: eval::AlignMode::Se3,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let (out, ate_m) = rootvio_benches::run_stream(&mut sm, &ds, &rig, &gt, max_frames);
     let frames = out.frame_ms.len() as f64;
     let st = out.frame_ms.stats();
     let (mean_ms, median_ms, p95_ms) = (st.mean, st.median, st.p95);
@@ -83,7 +48,7 @@ fn run<S: sqrt::SqrtScalar>(dir: &Path, cfg: SmootherConfig, max_frames: usize) 
     let marg_ms = per("marginalize");
     Row {
         name,
-        ate_m: ev.report.ate.unwrap().rmse_m,
+        ate_m,
         median_ms,
         mean_ms,
         p95_ms,

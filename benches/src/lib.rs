@@ -100,3 +100,66 @@ pub fn print_table(title: &str, rows: &[Row], peak32: f64, peak64: f64) {
         );
     }
 }
+
+/// The stream's rig and ground truth (rows and trajectory).
+pub fn stream_truth(
+    dir: &std::path::Path,
+) -> (
+    datasets::Dataset,
+    calib::Rig,
+    Vec<trajectory::NavStateRecord>,
+    trajectory::Trajectory,
+) {
+    let ds = datasets::Dataset::open(dir).expect("open stream");
+    let rig = ds.info().rig.clone().expect("rig");
+    let rows = trajectory::read_euroc_states(ds.info().ground_truth.as_ref().unwrap()).unwrap();
+    let gt = trajectory::Trajectory::from_poses(
+        rows.iter()
+            .map(|r| trajectory::StampedPose {
+                t_ns: r.t_ns,
+                pose: r.pose,
+            })
+            .collect(),
+    );
+    (ds, rig, rows, gt)
+}
+
+/// Runs `b` over the first `max_frames` frames of `ds` (single-thread pipeline) for the
+/// per-frame benchmarks (smoother, filter); returns the output and the ATE RMSE after SE3
+/// alignment against `gt`, m.
+pub fn run_stream<S: geometry::Scalar>(
+    b: &mut dyn backend::Backend<S>,
+    ds: &datasets::Dataset,
+    rig: &calib::Rig,
+    gt: &trajectory::Trajectory,
+    max_frames: usize,
+) -> (backend::PipelineOutput<S>, f64) {
+    let opts = backend::PipelineOptions {
+        mode: backend::PipelineMode::SingleThread,
+        vo: false,
+        time_offset_ns: rig.time_offset_ns,
+        stop: None,
+        max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
+        keep_estimates: true,
+    };
+    let mut n = 0usize;
+    let items = ds.measurements().unwrap().take_while(move |m| {
+        if let Ok(measurement::Measurement::Features(_)) = m {
+            n += 1;
+        }
+        n <= max_frames
+    });
+    let out = backend::run_pipeline(b, items, &opts, &mut |_| {}).unwrap();
+    let est = backend::estimates_trajectory(&out.estimates);
+    let ev = eval::evaluate(
+        gt,
+        &est,
+        &eval::EvalOptions {
+            align: eval::AlignMode::Se3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let ate = ev.report.ate.unwrap().rmse_m;
+    (out, ate)
+}

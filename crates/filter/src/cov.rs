@@ -519,26 +519,27 @@ impl<S: SqrtScalar> Cov<S> {
         }
     }
 
+    /// `P[i, j]` (f64) of the square-root and covariance forms, for `i, j < hi`: `U`'s columns
+    /// are zero below their diagonal, so only rows `< hi` enter. `None` for the SRIF.
+    fn entry(&self, i: usize, j: usize, hi: usize) -> Option<f64> {
+        match self {
+            Cov::Srf { u, .. } => {
+                let rows = hi.min(u.nrows());
+                Some((0..rows).map(|r| u[(r, i)].f64() * u[(r, j)].f64()).sum())
+            }
+            Cov::Ekf { p } => Some(p[(i, j)].f64()),
+            Cov::Srif(_) => None,
+        }
+    }
+
     /// Marginal covariance of the states `c0..c0 + k` (f64).
     pub fn marginal(&self, c0: usize, k: usize) -> Vec<Vec<f64>> {
         let mut out = vec![vec![0.0; k]; k];
         match self {
-            Cov::Srf { u, .. } => {
-                let rows = (c0 + k).min(u.nrows());
+            Cov::Srf { .. } | Cov::Ekf { .. } => {
                 for (a, oa) in out.iter_mut().enumerate() {
                     for (b, ob) in oa.iter_mut().enumerate() {
-                        let mut s = 0.0;
-                        for i in 0..rows {
-                            s += u[(i, c0 + a)].f64() * u[(i, c0 + b)].f64();
-                        }
-                        *ob = s;
-                    }
-                }
-            }
-            Cov::Ekf { p } => {
-                for (a, oa) in out.iter_mut().enumerate() {
-                    for (b, ob) in oa.iter_mut().enumerate() {
-                        *ob = p[(c0 + a, c0 + b)].f64();
+                        *ob = self.entry(c0 + a, c0 + b, c0 + k).unwrap_or(f64::NAN);
                     }
                 }
             }
@@ -560,22 +561,10 @@ impl<S: SqrtScalar> Cov<S> {
     pub fn marginal6(&self, c0: usize) -> [[f64; 6]; 6] {
         let mut out = [[0.0; 6]; 6];
         match self {
-            Cov::Srf { u, .. } => {
-                let rows = (c0 + 6).min(u.nrows());
+            Cov::Srf { .. } | Cov::Ekf { .. } => {
                 for (a, oa) in out.iter_mut().enumerate() {
                     for (b, ob) in oa.iter_mut().enumerate() {
-                        let mut s = 0.0;
-                        for i in 0..rows {
-                            s += u[(i, c0 + a)].f64() * u[(i, c0 + b)].f64();
-                        }
-                        *ob = s;
-                    }
-                }
-            }
-            Cov::Ekf { p } => {
-                for (a, oa) in out.iter_mut().enumerate() {
-                    for (b, ob) in oa.iter_mut().enumerate() {
-                        *ob = p[(c0 + a, c0 + b)].f64();
+                        *ob = self.entry(c0 + a, c0 + b, c0 + 6).unwrap_or(f64::NAN);
                     }
                 }
             }

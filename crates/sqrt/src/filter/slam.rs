@@ -42,21 +42,7 @@ pub fn slam_initialize<S: SqrtScalar>(
     assert!(hx.shape() == (m, n) && r.nrows() == m && m > p && u.ncols() == n);
     let e = Mat::<S>::from_fn(m, n + 1, |i, j| if j < n { hx[(i, j)] } else { r[i] });
     let (f, qe, _) = pqr_apply(hf, e.as_ref());
-    // numerical invertibility of the lower-triangular H'_f2
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..p {
-        let d = abs(f[(i, i)]).f64();
-        lo = lo.min(d);
-        hi = hi.max(d);
-    }
-    if !(lo.is_finite() && hi.is_finite()) {
-        return Err(FilterError::NotFinite {
-            what: "feature Jacobian",
-        });
-    }
-    if lo <= hi * 1e3 * S::EPSILON.f64() || lo == 0.0 {
-        return Err(FilterError::SingularFeatureJacobian { min_abs_diag: lo });
-    }
+    check_feature_factor(f.as_ref())?;
     let hx2 = qe.submatrix(m - p, 0, p, n);
     let r2 = qe.col(n).subrows(m - p, p);
     // H'_f2^{-ᵀ} (upper) by solving H'_f2ᵀ X = I
@@ -185,22 +171,8 @@ pub fn slam_initialize_in_place<S: SqrtScalar>(
                 .as_slice_mut()[..len],
         );
     }
-    // F = hf[m − p.., ..] lower triangular: numerical invertibility
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..p {
-        let d = abs(hf[(m - p + i, i)]).f64();
-        lo = lo.min(d);
-        hi = hi.max(d);
-    }
-    if !(lo.is_finite() && hi.is_finite()) {
-        return Err(FilterError::NotFinite {
-            what: "feature Jacobian",
-        });
-    }
-    if lo <= hi * 1e3 * S::EPSILON.f64() || lo == 0.0 {
-        return Err(FilterError::SingularFeatureJacobian { min_abs_diag: lo });
-    }
     let f = hf.rb().subrows(m - p, p);
+    check_feature_factor(f)?;
     // df = F⁻¹ r₂
     df.copy_from(r.rb().subrows(m - p, p));
     solve_lower_triangular_in_place(f, df.rb_mut().as_mat_mut(), Par::Seq);
@@ -246,6 +218,26 @@ pub fn slam_initialize_in_place<S: SqrtScalar>(
         for i in 0..p {
             corner[(i, j)] = if i <= j { fit[(i, j)] } else { zero() };
         }
+    }
+    Ok(())
+}
+
+/// Numerical invertibility of the feature's triangular factor `F` (p × p): finite, and the
+/// smallest |diagonal| above `1e3·ε` of the largest.
+fn check_feature_factor<S: SqrtScalar>(f: MatRef<'_, S>) -> Result<(), FilterError> {
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for i in 0..f.nrows() {
+        let d = abs(f[(i, i)]).f64();
+        lo = lo.min(d);
+        hi = hi.max(d);
+    }
+    if !(lo.is_finite() && hi.is_finite()) {
+        return Err(FilterError::NotFinite {
+            what: "feature Jacobian",
+        });
+    }
+    if lo <= hi * 1e3 * S::EPSILON.f64() || lo == 0.0 {
+        return Err(FilterError::SingularFeatureJacobian { min_abs_diag: lo });
     }
     Ok(())
 }
