@@ -1093,20 +1093,20 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
     if a.list {
         for (k, r) in plan.runs.iter().enumerate() {
             let st = row(&plan, r).status;
-            println!("{k}\t{}\t{st}", r.id);
+            outln!("{k}\t{}\t{st}", r.id);
         }
         return Ok(());
     }
     if a.collect {
         let (rows, md) = collect(&plan)?;
         let ok = rows.iter().filter(|r| r.status == "ok").count();
-        print!("{md}");
+        out!("{md}");
         let count = |s: &str| rows.iter().filter(|r| r.status == s).count();
         let stale = match count("stale") {
             0 => String::new(),
             k => format!(", {k} stale (the manifest changed)"),
         };
-        println!(
+        outln!(
             "collected {n} runs: {ok} ok, {} failed, {} missing{stale}; tables in {}",
             count("failed"),
             count("missing"),
@@ -1126,13 +1126,13 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
         let path = dir.join("rootvio-batch.sbatch");
         write_atomic(&path, &script)?;
         let done = plan.runs.iter().filter(|r| is_done(&plan, r)).count();
-        println!(
+        outln!(
             "wrote {} (array 0-{}: {n} runs, {done} done already)",
             path.display(),
             n - 1
         );
-        println!("submit: sbatch {}", path.display());
-        println!(
+        outln!("submit: sbatch {}", path.display());
+        outln!(
             "then:   rootvio batch {} --out {} --collect",
             a.manifest.display(),
             a.out.display()
@@ -1147,13 +1147,13 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
             )));
         };
         if is_done(&plan, r) {
-            println!("run {k} ({}): done already", r.id);
+            outln!("run {k} ({}): done already", r.id);
             return Ok(());
         }
         let t0 = std::time::Instant::now();
         return match execute_run(&plan, r) {
             Ok(()) => {
-                println!(
+                outln!(
                     "run {k} ({}): ok in {:.1} s",
                     r.id,
                     t0.elapsed().as_secs_f64()
@@ -1170,7 +1170,7 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
         return Err(CliError::Msg("--jobs must be at least 1".into()));
     }
     let todo: Vec<usize> = (0..n).filter(|&k| !is_done(&plan, &plan.runs[k])).collect();
-    println!(
+    outln!(
         "batch {}: {n} runs, {} done, {} to run ({jobs} at a time)",
         a.manifest.display(),
         n - todo.len(),
@@ -1188,7 +1188,7 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
     pool(jobs, sims.len(), |i| {
         let s = sims[i];
         if !a.quiet {
-            println!("simulating {}", plan.sequences[s].name);
+            outln!("simulating {}", plan.sequences[s].name);
         }
         if let Err(e) = ensure_data(&plan, s) {
             sim_errors.lock().expect("no panics").push((s, e));
@@ -1234,7 +1234,7 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
                 }
                 Err(e) => format!("FAILED: {e}"),
             };
-            println!(
+            outln!(
                 "[{m}/{}] {k} {}: {what} ({:.1} s)",
                 todo.len(),
                 r.id,
@@ -1245,10 +1245,10 @@ pub fn execute(a: BatchArgs) -> Result<(), CliError> {
     });
     let (rows, md) = collect(&plan)?;
     if !a.quiet {
-        print!("\n{md}\n");
+        out!("\n{md}\n");
     }
     let nf = rows.iter().filter(|r| r.status != "ok").count();
-    println!(
+    outln!(
         "batch done in {:.1} s: {} ok, {nf} failed; tables in {}",
         t0.elapsed().as_secs_f64(),
         n - nf,

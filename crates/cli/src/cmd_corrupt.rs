@@ -164,7 +164,7 @@ pub fn execute(a: CorruptArgs) -> Result<(), CliError> {
         spec.jump_s = j;
     }
     let r = corrupt(&a.input, &a.output, &spec)?;
-    println!("{}", r.summary);
+    outln!("{}", r.summary);
     Ok(())
 }
 

@@ -163,22 +163,22 @@ pub fn execute(a: EvalArgs) -> Result<(), CliError> {
     for w in &ev.warnings {
         eprintln!("rootvio: warning: {w}");
     }
-    println!(
+    outln!(
         "ground truth {} ({} poses), estimate {} ({} poses)",
         a.gt.display(),
         gt.len(),
         a.est.display(),
         est.len()
     );
-    print!("{}", ev.report.table());
+    out!("{}", ev.report.table());
     if let Some(j) = &a.json {
         std::fs::write(j, ev.report.to_json() + "\n")
             .map_err(|e| CliError::Msg(format!("{}: {e}", j.display())))?;
-        println!("report written to {}", j.display());
+        outln!("report written to {}", j.display());
     }
     if let Some(d) = &a.plot {
         let files = eval::plot::write_plots(&ev, d).map_err(CliError::msg)?;
-        println!("{} plots written to {}", files.len(), d.display());
+        outln!("{} plots written to {}", files.len(), d.display());
     }
     Ok(())
 }

@@ -47,7 +47,7 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
         let (Some(rig), Some(file)) = (rig, a.calib) else {
             unreachable!("clap requires PATH unless --calib is given")
         };
-        print!("{}", describe_rig(&rig, &[file]));
+        out!("{}", describe_rig(&rig, &[file]));
         return Ok(());
     };
     let opts = OpenOptions {
@@ -66,9 +66,9 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
             None => CliError::Msg(format!("{}: not a dataset", a_path.display())),
         });
     };
-    print!("{}", describe(info));
+    out!("{}", describe(info));
     if !report.images.is_empty() {
-        println!(
+        outln!(
             "images:       {} decoded, {} unreadable",
             images.checked - images.unreadable.len(),
             images.unreadable.len()
@@ -88,7 +88,7 @@ pub fn execute(a: InfoArgs) -> Result<(), CliError> {
         });
     }
     report.errors_omitted += images.unreadable.len().saturating_sub(a.max_problems);
-    print!("{}", problems(&report, a.max_problems));
+    out!("{}", problems(&report, a.max_problems));
     if !images.unreadable.is_empty() {
         let n = images.unreadable.len();
         let more = if n > SHOWN_IMAGES { ", ..." } else { "" };

@@ -158,7 +158,7 @@ impl Drop for TempDir {
 pub fn execute(a: RunArgs) -> Result<(), CliError> {
     let cfg = effective_config(&a)?;
     if a.print_config {
-        print!("{}", cfg.to_toml());
+        out!("{}", cfg.to_toml());
         return Ok(());
     }
     let _demo;
@@ -609,7 +609,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         report.eval_error = Some(format!("the estimates could not be read back: {e}"));
     }
     let est = est.and_then(Result::ok).unwrap_or_default();
-    print!("{}", report.summary());
+    out!("{}", report.summary());
     // the recording first (an error in a later output does not lose it); its own error after
     // the other outputs
     let mcap_written = match (mcap, &a.mcap_out) {
@@ -619,7 +619,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             }
             let r = m.finish();
             if r.is_ok() {
-                println!("Foxglove recording written to {}", p.display());
+                outln!("Foxglove recording written to {}", p.display());
             }
             r
         }
@@ -631,7 +631,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             .expect("created with --out-traj")
             .map_err(CliError::Msg)?
             .commit()?;
-        println!("trajectory written to {}", p.display());
+        outln!("trajectory written to {}", p.display());
     }
     if let Some(p) = &a.out_cov {
         let cov = written.cov.expect("created with --out-cov");
@@ -643,14 +643,14 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             )));
         }
         cov.map_err(CliError::Msg)?.commit()?;
-        println!("covariances written to {}", p.display());
+        outln!("covariances written to {}", p.display());
     }
     if let Some(p) = &a.report {
         write_atomic(p, |tmp| {
             std::fs::write(tmp, report.to_json() + "\n")
                 .map_err(|e| CliError::Msg(format!("{}: {e}", p.display())))
         })?;
-        println!("report written to {}", p.display());
+        outln!("report written to {}", p.display());
     }
     if let Some(dir) = &a.plot {
         let mut files = Vec::new();
@@ -680,7 +680,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
                 &format!("{} {}", report.variant, S::NAME),
             )?);
         }
-        println!("{} plot files written to {}", files.len(), dir.display());
+        outln!("{} plot files written to {}", files.len(), dir.display());
     }
     mcap_written?;
     match (failure, out.interrupted) {

@@ -165,7 +165,7 @@ pub fn execute(a: SimulateArgs) -> Result<(), CliError> {
     bar.finish();
     // the summary goes to stdout even with --quiet (which silences progress only)
     {
-        println!(
+        outln!(
             "wrote {} ({:?}): {:.1} s, {:.1} m path, {} frames, {} images, {} IMU rows, {} landmarks, {} observations, {:.1} MB",
             a.out.display(),
             a.format,
@@ -180,7 +180,7 @@ pub fn execute(a: SimulateArgs) -> Result<(), CliError> {
         );
         if a.trajectory.is_some() {
             // how closely the simulated (spline) motion follows the file's poses
-            println!(
+            outln!(
                 "spline vs input trajectory: position max {:.2} mm rms {:.2} mm, rotation max {:.3} deg",
                 r.fit.pos_max * 1e3,
                 r.fit.pos_rms * 1e3,
@@ -188,7 +188,7 @@ pub fn execute(a: SimulateArgs) -> Result<(), CliError> {
             );
         }
         if r.images > 0 {
-            println!(
+            outln!(
                 "rendering: {:.1} s, {:.1} images/s",
                 r.render_s,
                 r.images as f64 / r.render_s.max(1e-9)

@@ -5,6 +5,23 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 
+/// `println!` that ignores a closed stdout (`rootvio run … | head`): the run goes on and
+/// writes its files, where `println!` would panic on the broken pipe and lose them.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `print!` that ignores a closed stdout (see `outln!`).
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
+
 pub mod cmd_batch;
 pub mod cmd_corrupt;
 pub mod cmd_eval;

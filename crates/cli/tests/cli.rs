@@ -209,3 +209,54 @@ fn info_prints_a_calibration_file_alone() {
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("bad.yaml:"), "{err}");
 }
+
+/// `rootvio run … | head`: a closed stdout neither panics nor stops the run, whose files are
+/// written in full.
+#[test]
+fn closed_stdout_does_not_panic_or_lose_the_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("seq");
+    let out = rootvio(&[
+        "simulate",
+        "--format",
+        "stream",
+        "--duration",
+        "3",
+        "--quiet",
+        "--out",
+        seq.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let traj = dir.path().join("t.txt");
+    let report = dir.path().join("r.json");
+    // a pipe whose reading end is gone before the child writes: every write fails (EPIPE)
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_rootvio"))
+        .args([
+            "run",
+            "--dataset",
+            seq.to_str().unwrap(),
+            "--out-traj",
+            traj.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit {:?}: {err}", out.status.code());
+    assert!(!err.contains("panicked"), "{err}");
+    let lines = std::fs::read_to_string(&traj).unwrap().lines().count();
+    assert!(lines > 20, "{lines} trajectory lines");
+    assert!(
+        std::fs::read_to_string(&report)
+            .unwrap()
+            .contains("\"ate\"")
+    );
+}
