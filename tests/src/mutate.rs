@@ -195,24 +195,31 @@ fn field_spans(line: &[u8]) -> Vec<(usize, usize)> {
     v
 }
 
+/// Flips one random bit of the (non-empty) `b`.
+fn flip_bit(b: &mut [u8], rng: &mut Rng) -> String {
+    let i = rng.below(b.len());
+    let bit = rng.below(8);
+    b[i] ^= 1 << bit;
+    format!("flip bit {bit} of byte {i}")
+}
+
+/// Overwrites 1 to `max` bytes of the (non-empty) `b` at a random place with random bytes.
+fn replace_random(b: &mut [u8], rng: &mut Rng, max: usize) -> String {
+    let n = b.len();
+    let i = rng.below(n);
+    let k = 1 + rng.below(max.min(n - i));
+    let r = rng.bytes(k);
+    b[i..i + k].copy_from_slice(&r);
+    format!("replace {k} bytes at {i} with random bytes")
+}
+
 /// Applies one random text mutation; returns its description.
 pub fn mutate_text(b: &mut Vec<u8>, rng: &mut Rng) -> String {
     let n = b.len();
     let op = rng.below(22);
     match op {
-        0 | 1 if n > 0 => {
-            let i = rng.below(n);
-            let bit = rng.below(8);
-            b[i] ^= 1 << bit;
-            format!("flip bit {bit} of byte {i}")
-        }
-        2 if n > 0 => {
-            let i = rng.below(n);
-            let k = 1 + rng.below(8.min(n - i));
-            let r = rng.bytes(k);
-            b[i..i + k].copy_from_slice(&r);
-            format!("replace {k} bytes at {i} with random bytes")
-        }
+        0 | 1 if n > 0 => flip_bit(b, rng),
+        2 if n > 0 => replace_random(b, rng, 8),
         3 => {
             let i = rng.below(n + 1);
             let k = 1 + rng.below(16);
@@ -599,19 +606,8 @@ pub fn mutate_mcap_messages(b: &[u8], rng: &mut Rng) -> Option<(Vec<u8>, String)
 pub fn mutate_bytes(b: &mut Vec<u8>, rng: &mut Rng) -> String {
     let n = b.len();
     match rng.below(5) {
-        0 | 1 if n > 0 => {
-            let i = rng.below(n);
-            let bit = rng.below(8);
-            b[i] ^= 1 << bit;
-            format!("flip bit {bit} of byte {i}")
-        }
-        2 if n > 0 => {
-            let i = rng.below(n);
-            let k = 1 + rng.below(16.min(n - i));
-            let r = rng.bytes(k);
-            b[i..i + k].copy_from_slice(&r);
-            format!("replace {k} bytes at {i} with random bytes")
-        }
+        0 | 1 if n > 0 => flip_bit(b, rng),
+        2 if n > 0 => replace_random(b, rng, 16),
         3 => {
             let at = rng.below(n + 1);
             b.truncate(at);

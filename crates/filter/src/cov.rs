@@ -417,31 +417,7 @@ impl<S: SqrtScalar> Cov<S> {
                 let r64 = Col::<f64>::from_fn(r.nrows(), |i| r[i].f64());
                 dense_mahalanobis(h64.as_ref(), p.as_ref(), r64.as_ref())
             }
-            Cov::Ekf { p } => {
-                // only the touched leading k columns of H enter (HPHᵀ over P[..k, ..k])
-                let m = h.nrows();
-                let k = sqrt::filter::touched_cols(h);
-                let hk = h.subcols(0, k);
-                let t = hk * p.as_ref().submatrix(0, 0, k, k);
-                let mut s = nalgebra::DMatrix::<f64>::identity(m, m);
-                for i in 0..m {
-                    for j in 0..=i {
-                        let mut acc = 0.0;
-                        for l in 0..k {
-                            acc += t[(i, l)].f64() * hk[(j, l)].f64();
-                        }
-                        s[(i, j)] += acc;
-                        if i != j {
-                            s[(j, i)] += acc;
-                        }
-                    }
-                }
-                let rr = nalgebra::DVector::<f64>::from_fn(m, |i, _| r[i].f64());
-                let c = nalgebra::Cholesky::new(s).ok_or(FilterError::NotPositiveDefinite {
-                    what: "innovation covariance",
-                })?;
-                Ok(rr.dot(&c.solve(&rr)))
-            }
+            Cov::Ekf { p } => dense_mahalanobis(h, p.as_ref(), r),
         }
     }
 
@@ -643,24 +619,32 @@ impl<S: SqrtScalar> Cov<S> {
     }
 }
 
-/// `rᵀ(HPHᵀ + I)⁻¹r` in f64 over the leading columns `H` touches.
-fn dense_mahalanobis(
-    h: MatRef<'_, f64>,
-    p: MatRef<'_, f64>,
-    r: ColRef<'_, f64>,
+/// `rᵀ(HPHᵀ + I)⁻¹r` of whitened `(H, r)` against a dense `P` (the EKF's, the SRIF's in f64):
+/// only the leading columns `H` touches enter; `H P` in `T`, the innovation covariance and its
+/// Cholesky factor in f64.
+fn dense_mahalanobis<T: SqrtScalar>(
+    h: MatRef<'_, T>,
+    p: MatRef<'_, T>,
+    r: ColRef<'_, T>,
 ) -> Result<f64, FilterError> {
     let m = h.nrows();
-    let k = sqrt::filter::touched_cols(h);
+    let k = touched_cols(h);
     let hk = h.subcols(0, k);
     let t = hk * p.submatrix(0, 0, k, k);
-    let s = nalgebra::DMatrix::<f64>::from_fn(m, m, |i, j| {
-        let mut acc = if i == j { 1.0 } else { 0.0 };
-        for l in 0..k {
-            acc += t[(i, l)] * hk[(j, l)];
+    let mut s = nalgebra::DMatrix::<f64>::identity(m, m);
+    for i in 0..m {
+        for j in 0..=i {
+            let mut acc = 0.0;
+            for l in 0..k {
+                acc += t[(i, l)].f64() * hk[(j, l)].f64();
+            }
+            s[(i, j)] += acc;
+            if i != j {
+                s[(j, i)] += acc;
+            }
         }
-        acc
-    });
-    let rr = nalgebra::DVector::<f64>::from_fn(m, |i, _| r[i]);
+    }
+    let rr = nalgebra::DVector::<f64>::from_fn(m, |i, _| r[i].f64());
     let c = nalgebra::Cholesky::new(s).ok_or(FilterError::NotPositiveDefinite {
         what: "innovation covariance",
     })?;

@@ -192,9 +192,10 @@ impl<S: SqrtScalar> Work<S> {
         self.hr.truncate(0);
     }
 
-    /// A fresh (or recycled) observation vector.
-    fn new_track(pool: &mut Vec<Vec<Obs>>) -> Vec<Obs> {
-        pool.pop().unwrap_or_default()
+    /// Returns a finished track's observation vector to the pool (capacity kept).
+    fn recycle(pool: &mut Vec<Vec<Obs>>, mut v: Vec<Obs>) {
+        v.clear();
+        pool.push(v);
     }
 }
 
@@ -798,7 +799,7 @@ impl<S: SqrtScalar> Filter<S> {
                 } else {
                     self.tracks
                         .entry(o.id)
-                        .or_insert_with(|| Work::<S>::new_track(&mut w.pool))
+                        .or_insert_with(|| w.pool.pop().unwrap_or_default())
                         .push(ob);
                 }
             }
@@ -864,9 +865,7 @@ impl<S: SqrtScalar> Filter<S> {
                 Some(())
             });
             let m = 2 * obs.len();
-            let mut obs = obs;
-            obs.clear();
-            w.pool.push(obs);
+            Work::<S>::recycle(&mut w.pool, obs);
             match ok {
                 Some(()) if m > 3 => {
                     let dof = m - 3;
@@ -896,9 +895,8 @@ impl<S: SqrtScalar> Filter<S> {
         self.diag.count("msckf_features", used);
         // the lost tracks leave the database
         for k in 0..w.lost.len() {
-            if let Some(mut v) = self.tracks.remove(&w.lost[k].1) {
-                v.clear();
-                w.pool.push(v);
+            if let Some(v) = self.tracks.remove(&w.lost[k].1) {
+                Work::<S>::recycle(&mut w.pool, v);
             }
         }
         clock.lap(&mut self.diag, "msckf");
@@ -951,9 +949,7 @@ impl<S: SqrtScalar> Filter<S> {
                 continue;
             };
             if self.slam_init_one(id, &obs, w, &mut rej_init) {
-                let mut obs = obs;
-                obs.clear();
-                w.pool.push(obs);
+                Work::<S>::recycle(&mut w.pool, obs);
             } else {
                 // not triangulated: the track stays (an MSCKF feature later)
                 self.tracks.insert(id, obs);
@@ -1026,7 +1022,7 @@ impl<S: SqrtScalar> Filter<S> {
             }
             for k in 0..w.empty.len() {
                 if let Some(v) = self.tracks.remove(&w.empty[k]) {
-                    w.pool.push(v);
+                    Work::<S>::recycle(&mut w.pool, v);
                 }
             }
         }
