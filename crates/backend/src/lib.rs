@@ -30,7 +30,7 @@ pub use pipeline::{
     DEFAULT_MAX_IMU_GAP_NS, FrontStage, PipelineError, PipelineMode, PipelineOptions,
     PipelineOutput, Progress, run_pipeline, run_pipeline_with_front,
 };
-pub use report::{RunInfo, RunReport, estimates_trajectory};
+pub use report::{Estimates, RunInfo, RunReport, estimates_trajectory};
 pub use resources::{MsSummary, ResourceSample};
 
 /// The estimate a back end gives for one camera frame (the online, not smoothed, state).

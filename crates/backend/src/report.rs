@@ -271,16 +271,28 @@ pub fn estimates_cov6<S: Scalar>(estimates: &[Estimate<S>]) -> Option<Vec<Stampe
     })
 }
 
+/// Where [`RunReport::build`] takes the estimates it evaluates from.
+#[derive(Clone, Copy, Debug)]
+pub enum Estimates<'a> {
+    /// [`PipelineOutput::estimates`] (kept in memory: tests and short runs).
+    Kept,
+    /// The trajectory file as written (OpenVINS or TUM columns), read back as
+    /// [`eval::evaluate_file`] does, without holding it: the report's figures are those of
+    /// `rootvio eval` on the output.
+    File(&'a std::path::Path),
+    /// The written file could not be kept for the evaluation: why.
+    Unreadable(&'a str),
+}
+
 impl RunReport {
-    /// Builds the report; `gt` is the dataset's ground truth (`None`: no evaluation). `est`
-    /// is the estimated trajectory as written (read back from the output file), `None`: from
-    /// [`PipelineOutput::estimates`].
+    /// Builds the report; `gt` is the dataset's ground truth (`None`: no evaluation) and `est`
+    /// says where the estimates come from.
     pub fn build<S: Scalar>(
         info: RunInfo,
         out: &PipelineOutput<S>,
         diag: &Diagnostics,
         gt: Option<&Trajectory>,
-        est: Option<&Trajectory>,
+        est: Estimates<'_>,
     ) -> Self {
         let frames = out.frames;
         let per_frame = |ms: f64| if frames > 0 { ms / frames as f64 } else { 0.0 };
@@ -314,33 +326,42 @@ impl RunReport {
         match gt {
             None => eval_error = Some("the dataset has no ground truth".into()),
             Some(gt) => {
-                let owned;
-                let est = match est {
-                    Some(e) => e,
-                    None => {
-                        owned = estimates_trajectory(&out.estimates);
-                        &owned
-                    }
-                };
-                let opt = EvalOptions {
-                    align: info.align,
-                    ..EvalOptions::default()
-                };
-                match eval::evaluate(gt, est, &opt) {
-                    Ok(ev) => {
-                        ate = ev.report.ate;
-                        rpe = ev.report.rpe;
-                        nees = ev.report.nees;
-                    }
-                    Err(e) => eval_error = Some(e.to_string()),
-                }
-                if nees.is_some() && info.nees_align != info.align {
+                let kept =
+                    matches!(est, Estimates::Kept).then(|| estimates_trajectory(&out.estimates));
+                let evaluate = |align| {
                     let opt = EvalOptions {
-                        align: info.nees_align,
+                        align,
                         ..EvalOptions::default()
                     };
-                    match eval::evaluate(gt, est, &opt) {
-                        Ok(ev) => nees = ev.report.nees,
+                    match (est, &kept) {
+                        (_, Some(t)) => eval::evaluate(gt, t, &opt).map(|ev| ev.report),
+                        (Estimates::File(p), _) => eval::evaluate_file(gt, p, &opt).map(|r| r.0),
+                        _ => unreachable!("kept or a file"),
+                    }
+                    .map_err(|e| match e {
+                        eval::EvalError::Trajectory(e) => {
+                            format!("the estimates could not be read back: {e}")
+                        }
+                        e => e.to_string(),
+                    })
+                };
+                let first = match est {
+                    Estimates::Unreadable(why) => {
+                        Err(format!("the estimates could not be read back: {why}"))
+                    }
+                    _ => evaluate(info.align),
+                };
+                match first {
+                    Ok(r) => {
+                        ate = r.ate;
+                        rpe = r.rpe;
+                        nees = r.nees;
+                    }
+                    Err(e) => eval_error = Some(e),
+                }
+                if nees.is_some() && info.nees_align != info.align {
+                    match evaluate(info.nees_align) {
+                        Ok(r) => nees = r.nees,
                         Err(e) => eval_error = Some(format!("NEES: {e}")),
                     }
                 }
@@ -578,7 +599,7 @@ mod tests {
             front_end: None,
             stopped: None,
         };
-        let r = RunReport::build(info.clone(), &out, &diag, Some(&gt), None);
+        let r = RunReport::build(info.clone(), &out, &diag, Some(&gt), Estimates::Kept);
         let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
         assert_eq!(v["frames"], 30);
         assert_eq!(v["backend"], "smoother");
@@ -620,7 +641,7 @@ mod tests {
         assert!(r.summary().contains("30 frames"), "{}", r.summary());
 
         // no ground truth: no ATE, the reason instead
-        let r = RunReport::build(info, &out, &diag, None, None);
+        let r = RunReport::build(info, &out, &diag, None, Estimates::Kept);
         let v: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
         assert!(v.get("ate").is_none());
         assert!(v["eval_error"].as_str().unwrap().contains("ground truth"));

@@ -546,6 +546,17 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     if out.no_feature_frames > 0 {
         faults.insert("no_features".into(), out.no_feature_frames);
     }
+    // feature outliers the back end rejected: observations (smoother) or tracks failing the
+    // χ² gate (filter); a clean run has some too, from the front end's wrong matches
+    let counters = &backend.diagnostics().counters;
+    for (key, fault) in [
+        ("outlier_observations", "outlier_observations"),
+        ("chi2_rejections", "outlier_tracks"),
+    ] {
+        if let Some(&n) = counters.get(key).filter(|n| **n > 0) {
+            faults.insert(fault.into(), n);
+        }
+    }
     if !a.quiet {
         let opened = ds
             .faults()
@@ -587,28 +598,26 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         stopped: stopped.clone(),
     };
     let written = sink.finish();
-    // the evaluation reads the estimates back as written: the report's figures are those of
+    // the run is over: its state goes before the evaluation, which can then reuse the memory
+    let backend_name = backend.name();
+    let diag = backend.diagnostics().clone();
+    drop((backend, tracker, stream));
+    // the evaluation reads the estimates back as written (streamed, not held: a long run's
+    // evaluation stays within the run's memory): the report's figures are those of
     // `rootvio eval` on the output
-    let est = match (&gt, &written.eval) {
-        (Some(_), Some(Ok(p))) => Some(trajectory::read_openvins(p).map_err(|e| e.to_string())),
-        (Some(_), Some(Err(e))) => Some(Err(e.clone())),
-        _ => None,
+    let est_src = match &written.eval {
+        Some(Ok(p)) => backend::Estimates::File(p),
+        Some(Err(e)) => backend::Estimates::Unreadable(e),
+        None => backend::Estimates::Kept,
     };
-    let empty = Trajectory::default();
-    let mut report = RunReport::build(
-        run_info,
-        &out,
-        backend.diagnostics(),
-        gt.as_ref().map(|(t, _)| t),
-        Some(est.as_ref().and_then(|r| r.as_ref().ok()).unwrap_or(&empty)),
-    );
-    if let Some(Err(e)) = &est {
-        report.ate = None;
-        report.rpe = None;
-        report.nees = None;
-        report.eval_error = Some(format!("the estimates could not be read back: {e}"));
-    }
-    let est = est.and_then(Result::ok).unwrap_or_default();
+    let report = RunReport::build(run_info, &out, &diag, gt.as_ref().map(|(t, _)| t), est_src);
+    // the recording's ground truth and the plots need the estimates themselves
+    let est = match (&written.eval, &gt) {
+        (Some(Ok(p)), Some(_)) if a.mcap_out.is_some() || a.plot.is_some() => {
+            trajectory::read_openvins(p).unwrap_or_default()
+        }
+        _ => Trajectory::default(),
+    };
     out!("{}", report.summary());
     // the recording first (an error in a later output does not lose it); its own error after
     // the other outputs
@@ -639,7 +648,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             return Err(CliError::Msg(format!(
                 "--out-cov {}: the {} back end gives no pose covariance",
                 p.display(),
-                backend.name()
+                backend_name
             )));
         }
         cov.map_err(CliError::Msg)?.commit()?;
@@ -662,7 +671,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
             let ev = eval::evaluate(g, &est, &opt).map_err(CliError::msg)?;
             files.extend(eval::plot::write_plots(&ev, dir).map_err(CliError::msg)?);
         }
-        let d = backend.diagnostics();
+        let d = &diag;
         if !d.gauge.is_empty() {
             files.extend(gauge_plot(
                 d,

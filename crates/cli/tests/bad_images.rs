@@ -91,7 +91,9 @@ fn run_ok(dataset: &Path, extra: &[&str], faults: &[(&str, u64)]) -> serde_json:
     assert!(!err.contains("panicked"), "{err}");
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    let got = r["faults"].as_object().unwrap();
+    // the input's faults: the back end's outlier rejections (also in `faults`) vary with it
+    let mut got = r["faults"].as_object().unwrap().clone();
+    got.retain(|k, _| !k.starts_with("outlier_"));
     assert_eq!(
         got.len(),
         faults.len(),

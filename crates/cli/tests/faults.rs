@@ -10,7 +10,12 @@
 //! `every_fault_is_survived_and_counted` runs one of each on a 20 s stream (both back ends in
 //! f32, a few in f64); `fault_matrix` (ignored: `cargo test --release --test faults --
 //! --ignored --nocapture`) runs every fault × back end × precision, on the stream and on a
-//! rendered 12 s EuRoC sequence for the image faults, and prints the table.
+//! rendered 30 s EuRoC sequence for the image faults (at 10 s), and prints the table.
+//!
+//! Why 30 s: after 2 s without images the first new frame is IMU-only prediction (the smoother's
+//! off by 16 mm after the segment's alignment, the clean run by 0.4 mm); over the 5 s after a
+//! fault at 5 s of a 12 s sequence that one frame alone made the RMSE 3× the clean run's 0.6 mm,
+//! and the same 0.2 s gap at 3, 5, 6 or 8 s gave 0.9–2.5× (one drift realization each).
 
 use rootvio::cmd_corrupt::{FaultName, FaultSpec, Injected, corrupt};
 use std::path::{Path, PathBuf};
@@ -141,14 +146,14 @@ fn fault_count(
         FaultName::LoseFeatures if images => f("no_features"),
         FaultName::LoseFeatures => f("frame_gap"),
         FaultName::TimeBackwards => f("time_backwards"),
-        // the back ends' own outlier counters, beyond the clean run's
+        // the back ends' rejections in the report's faults, beyond the clean run's
         FaultName::Outliers => {
             let key = if backend == "filter" {
-                ("counters", "chi2_rejections")
+                "outlier_tracks"
             } else {
-                ("outliers", "outlier_observations")
+                "outlier_observations"
             };
-            counter(r, key.0, key.1).saturating_sub(counter(clean, key.0, key.1))
+            f(key).saturating_sub(counter(clean, "faults", key))
         }
     }
 }
@@ -357,7 +362,7 @@ fn fault_matrix() {
     let mut rows = matrix(&base, tmp.path(), &specs, &combos);
     // a rendered EuRoC-like sequence: the image faults (and the IMU ones through the image path)
     let base = tmp.path().join("euroc");
-    simulate(&base, "euroc", "12");
+    simulate(&base, "euroc", "30");
     let specs: Vec<(String, FaultSpec)> = [
         FaultName::FreezeCamera,
         FaultName::LoseFeatures,
@@ -368,10 +373,10 @@ fn fault_matrix() {
     ]
     .iter()
     .map(|k| {
-        let (n, f) = spec(*k, 5.0);
+        let (n, f) = spec(*k, 10.0);
         (format!("{n} (images)"), f)
     })
-    .chain([imu_gap(5.0, 0.5)].map(|(n, f)| (format!("{n} (images)"), f)))
+    .chain([imu_gap(10.0, 0.5)].map(|(n, f)| (format!("{n} (images)"), f)))
     .collect();
     rows.extend(matrix(&base, tmp.path(), &specs, &combos));
     assert_all_ok(&rows);

@@ -355,6 +355,65 @@ fn runs_on_rendered_images_euroc_and_mcap() {
     }
 }
 
+/// Determinism (issue 16 item 4), end to end on rendered images: the front end's rayon pool
+/// and the back end's workers at 1 and at 2 threads, and a repeated 2-thread run, give
+/// byte-identical trajectories and covariances, with both back ends (the filter with
+/// covariances, in the OpenVINS format).
+#[test]
+fn runs_are_bit_identical_across_thread_counts_and_repeats() {
+    let d = tempfile::tempdir().unwrap();
+    let ds = d.path().join("euroc");
+    let o = rootvio(&[
+        "simulate",
+        "--out",
+        ds.to_str().unwrap(),
+        "--format",
+        "euroc",
+        "--duration",
+        "4",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "simulate: {}", stderr(&o));
+    for backend in ["smoother", "filter"] {
+        let run = |threads: &str, tag: &str| {
+            let traj = d.path().join(format!("{backend}-{tag}.txt"));
+            let o = Command::new(env!("CARGO_BIN_EXE_rootvio"))
+                .env("RAYON_NUM_THREADS", threads)
+                .args([
+                    "run",
+                    "--dataset",
+                    ds.to_str().unwrap(),
+                    "--backend",
+                    backend,
+                    "--precision",
+                    "f32",
+                    "--threads",
+                    threads,
+                    "--init",
+                    "data",
+                    "--out-traj",
+                    traj.to_str().unwrap(),
+                    "--out-traj-format",
+                    "openvins",
+                    "--quiet",
+                ])
+                .output()
+                .expect("spawn rootvio");
+            assert!(o.status.success(), "{backend} {tag}: {}", stderr(&o));
+            std::fs::read(&traj).unwrap()
+        };
+        let one = run("1", "t1");
+        let two = run("2", "t2");
+        let again = run("2", "t2-again");
+        assert!(
+            String::from_utf8_lossy(&one).lines().count() > 50,
+            "{backend}: too few estimates"
+        );
+        assert!(one == two, "{backend}: 1 and 2 threads differ");
+        assert!(two == again, "{backend}: two 2-thread runs differ");
+    }
+}
+
 /// SIGINT mid-run: the run stops, still writes the trajectory, the report (marked partial) and
 /// the Foxglove recording (through temporary files renamed into place) and exits with 130.
 #[test]

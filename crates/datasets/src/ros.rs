@@ -250,6 +250,87 @@ fn kind_of(c: &mcap::Channel<'_>) -> TopicKind {
 /// MCAP opcode of the footer record (the last record before the closing magic).
 const OP_FOOTER: u8 = 0x02;
 
+/// MCAP opcode of a chunk record.
+const OP_CHUNK: u8 = 0x06;
+
+/// Checks one chunk record of `len` bytes at byte `pos`, `r` just after its record header, and
+/// leaves `r` at the record's end. The mcap reader allocates (and fills) the chunk's declared
+/// uncompressed size before decompressing into it, so a damaged size field below the record
+/// limit cost hundreds of MB; here the chunk is decompressed as a stream into nothing, and its
+/// declared size must be what it decompresses to.
+fn check_chunk(
+    path: &Path,
+    r: &mut BufReader<&File>,
+    pos: u64,
+    len: u64,
+) -> Result<(), DatasetError> {
+    let bad = |what: String| {
+        DatasetError::file(path, format!("corrupt MCAP: chunk at byte {pos}: {what}"))
+    };
+    let io = |e| DatasetError::io(path, e);
+    // start, end, uncompressed size, uncompressed CRC, compression string length
+    const FIXED: u64 = 8 + 8 + 8 + 4 + 4;
+    if len < FIXED + 8 {
+        return Err(bad(format!("{len} bytes, shorter than a chunk header")));
+    }
+    let mut fixed = [0u8; FIXED as usize];
+    r.read_exact(&mut fixed).map_err(io)?;
+    let uncompressed = u64::from_le_bytes(fixed[16..24].try_into().expect("8 bytes"));
+    let name_len = u64::from(u32::from_le_bytes(
+        fixed[28..32].try_into().expect("4 bytes"),
+    ));
+    if FIXED + name_len + 8 > len {
+        return Err(bad(format!(
+            "compression name of {name_len} bytes in a record of {len}"
+        )));
+    }
+    let mut name = vec![0u8; name_len as usize];
+    r.read_exact(&mut name).map_err(io)?;
+    let mut size = [0u8; 8];
+    r.read_exact(&mut size).map_err(io)?;
+    let compressed = u64::from_le_bytes(size);
+    let rest = len - FIXED - name_len - 8;
+    if compressed > rest {
+        return Err(bad(format!(
+            "{compressed} compressed bytes declared, {rest} in the record"
+        )));
+    }
+    let mut data = Read::take(&mut *r, compressed);
+    let decoder: Box<dyn Read + '_> = match name.as_slice() {
+        b"" => Box::new(&mut data),
+        b"zstd" => Box::new(zstd::stream::read::Decoder::new(&mut data).map_err(io)?),
+        b"lz4" => Box::new(lz4::Decoder::new(&mut data).map_err(io)?),
+        // an unknown compression: the mcap reader names it
+        _ => Box::new(std::io::empty()),
+    };
+    let known = matches!(name.as_slice(), b"" | b"zstd" | b"lz4");
+    // one byte more than declared tells "more" from "as declared"
+    let got = std::io::copy(
+        &mut Read::take(decoder, uncompressed.saturating_add(1)),
+        &mut std::io::sink(),
+    );
+    match got {
+        _ if !known => {}
+        Ok(n) if n == uncompressed => {}
+        Ok(n) if n > uncompressed => {
+            return Err(bad(format!(
+                "declares {uncompressed} uncompressed bytes and holds more"
+            )));
+        }
+        Ok(n) => {
+            return Err(bad(format!(
+                "declares {uncompressed} uncompressed bytes and holds {n}"
+            )));
+        }
+        Err(e) => return Err(bad(format!("does not decompress: {e}"))),
+    }
+    // past what the decoder left of the compressed bytes, and the padding after them
+    // (≤ len < file size, which fits in i64)
+    let left = data.limit() + (rest - compressed);
+    r.seek_relative(left as i64).map_err(io)?;
+    Ok(())
+}
+
 /// Walks the top-level records (opcode, u64 length, content) and checks that each fits in the
 /// rest of the file, so that no garbage length is ever allocated. Stops at the footer, or where
 /// fewer than a record header's bytes remain (the MCAP reader reports what is wrong there).
@@ -277,9 +358,13 @@ fn check_record_lengths(path: &Path, f: &File, file_len: u64) -> Result<(), Data
         if head[0] == OP_FOOTER {
             break;
         }
-        // len ≤ left < file size, which fits in i64
-        r.seek_relative(len as i64)
-            .map_err(|e| DatasetError::io(path, e))?;
+        if head[0] == OP_CHUNK {
+            check_chunk(path, &mut r, pos, len)?;
+        } else {
+            // len ≤ left < file size, which fits in i64
+            r.seek_relative(len as i64)
+                .map_err(|e| DatasetError::io(path, e))?;
+        }
         pos += 9 + len;
     }
     Ok(())

@@ -675,6 +675,18 @@ fn imu_at(t: i64) -> ImuSample {
 
 /// Stereo camera (20 Hz) + IMU (200 Hz) for 0.5 s; images are logged 30 ms after their stamp,
 /// cam1 before cam0, as recorders do.
+/// Byte offset and compression of the first chunk record of an MCAP file.
+fn first_chunk(bytes: &[u8]) -> (usize, String) {
+    let mut pos = 8;
+    while bytes[pos] != 0x06 {
+        pos += 9 + u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+    }
+    let c = pos + 9 + 28;
+    let n = u32::from_le_bytes(bytes[c..c + 4].try_into().unwrap()) as usize;
+    let name = String::from_utf8(bytes[c + 4..c + 4 + n].to_vec()).unwrap();
+    (pos, name)
+}
+
 fn write_mcap(path: &Path) {
     let mut w = Ros2McapWriter::create(path).unwrap();
     let c0 = w.add_image_topic("/cam0/image_raw").unwrap();
@@ -870,6 +882,31 @@ fn mcap_bad_input() {
         assert!(
             e.contains(&format!(
                 "big.mcap: corrupt MCAP: record at byte {at} (opcode 0x03) claims 1073741824 bytes, the file has 139 bytes"
+            )),
+            "{e}"
+        );
+    }
+    // a chunk declaring 500 MB more (or 1 byte less) than it decompresses to: refused before
+    // the mcap reader allocates the declared size
+    let (at, compression) = first_chunk(&bytes);
+    assert!(
+        compression == "zstd" || compression == "lz4",
+        "{compression}"
+    );
+    let size_at = at + 9 + 16;
+    let declared = u64::from_le_bytes(bytes[size_at..size_at + 8].try_into().unwrap());
+    for (claim, holds) in [
+        (declared + 500_000_000, format!("holds {declared}")),
+        (declared - 1, "holds more".to_string()),
+    ] {
+        let mut b = bytes.clone();
+        b[size_at..size_at + 8].copy_from_slice(&claim.to_le_bytes());
+        let bad = d.path().join("chunk.mcap");
+        std::fs::write(&bad, &b).unwrap();
+        let e = err_of(Dataset::open(&bad));
+        assert!(
+            e.contains(&format!(
+                "chunk.mcap: corrupt MCAP: chunk at byte {at}: declares {claim} uncompressed bytes and {holds}"
             )),
             "{e}"
         );

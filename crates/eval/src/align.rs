@@ -79,25 +79,26 @@ impl<S: Scalar> Similarity<S> {
     }
 }
 
-fn mean<S: Scalar>(x: &[Vector3<S>]) -> Vector3<S> {
-    let n = S::c(x.len() as f64);
-    x.iter().fold(Vector3::zeros(), |a, v| a + v) / n
+fn mean<S: Scalar>(n: usize, x: impl Fn(usize) -> Vector3<S>) -> Vector3<S> {
+    (0..n).fold(Vector3::zeros(), |a, k| a + x(k)) / S::c(n as f64)
 }
 
-/// Cross-covariance H = (1/n) Σ (m_i − m̄)(d_i − d̄)ᵀ and the data variance (1/n) Σ |d_i − d̄|².
+/// Cross-covariance H = (1/n) Σ (m_i − m̄)(d_i − d̄)ᵀ and the data variance (1/n) Σ |d_i − d̄|²
+/// of the `n` points `model(i)`, `data(i)`.
 fn moments<S: Scalar>(
-    model: &[Vector3<S>],
-    data: &[Vector3<S>],
+    n: usize,
+    model: impl Fn(usize) -> Vector3<S>,
+    data: impl Fn(usize) -> Vector3<S>,
 ) -> (Vector3<S>, Vector3<S>, Matrix3<S>, S) {
-    let (mm, md) = (mean(model), mean(data));
+    let (mm, md) = (mean(n, &model), mean(n, &data));
     let mut h = Matrix3::zeros();
     let mut var = S::zero();
-    for (m, d) in model.iter().zip(data) {
-        let (dm, dd) = (m - mm, d - md);
+    for k in 0..n {
+        let (dm, dd) = (model(k) - mm, data(k) - md);
         h += dm * dd.transpose();
         var += dd.norm_squared();
     }
-    let n = S::c(model.len() as f64);
+    let n = S::c(n as f64);
     (mm, md, h / n, var / n)
 }
 
@@ -126,7 +127,17 @@ pub fn umeyama<S: Scalar>(
     with_scale: bool,
 ) -> Result<Similarity<S>, EvalError> {
     check_len(model, data, 3)?;
-    let (mm, md, h, var) = moments(model, data);
+    umeyama_by(model.len(), |k| model[k], |k| data[k], with_scale)
+}
+
+/// [`umeyama`] of the `n` points `model(i)`, `data(i)` (n ≥ 3, checked by the caller).
+fn umeyama_by<S: Scalar>(
+    n: usize,
+    model: impl Fn(usize) -> Vector3<S>,
+    data: impl Fn(usize) -> Vector3<S>,
+    with_scale: bool,
+) -> Result<Similarity<S>, EvalError> {
+    let (mm, md, h, var) = moments(n, model, data);
     let svd = h.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
         return Err(EvalError::Degenerate(
@@ -187,7 +198,16 @@ pub fn align_pos_yaw<S: Scalar>(
     data: &[Vector3<S>],
 ) -> Result<Similarity<S>, EvalError> {
     check_len(model, data, 3)?;
-    let (mm, md, h, _) = moments(model, data);
+    pos_yaw_by(model.len(), |k| model[k], |k| data[k])
+}
+
+/// [`align_pos_yaw`] of the `n` points `model(i)`, `data(i)` (n ≥ 3, checked by the caller).
+fn pos_yaw_by<S: Scalar>(
+    n: usize,
+    model: impl Fn(usize) -> Vector3<S>,
+    data: impl Fn(usize) -> Vector3<S>,
+) -> Result<Similarity<S>, EvalError> {
+    let (mm, md, h, _) = moments(n, model, data);
     let yaw = best_yaw(&h).ok_or_else(|| {
         EvalError::Degenerate("positions have no horizontal extent: yaw is undetermined".into())
     })?;
@@ -240,7 +260,24 @@ pub fn align<S: Scalar>(
     data: &[SE3<S>],
     first: Option<usize>,
 ) -> Result<Similarity<S>, EvalError> {
-    let n = first.map_or(model.len(), |f| f.min(model.len()));
+    assert_eq!(
+        model.len(),
+        data.len(),
+        "alignment inputs of unequal length"
+    );
+    align_by(mode, model.len(), |k| model[k], |k| data[k], first)
+}
+
+/// [`align`] of the `n` pose pairs `model(i)`, `data(i)`, read where they are (nothing is
+/// copied: the evaluation of a long run holds only the estimates).
+pub fn align_by<S: Scalar>(
+    mode: AlignMode,
+    n: usize,
+    model: impl Fn(usize) -> SE3<S>,
+    data: impl Fn(usize) -> SE3<S>,
+    first: Option<usize>,
+) -> Result<Similarity<S>, EvalError> {
+    let n = first.map_or(n, |f| f.min(n));
     if mode == AlignMode::None {
         return Ok(Similarity::identity());
     }
@@ -252,14 +289,20 @@ pub fn align<S: Scalar>(
         });
     }
     if first == Some(1) {
-        return align_single(mode, &model[0], &data[0]);
+        return align_single(mode, &model(0), &data(0));
     }
-    let pm: Vec<_> = model[..n].iter().map(|p| p.t).collect();
-    let pd: Vec<_> = data[..n].iter().map(|p| p.t).collect();
+    if n < 3 {
+        return Err(EvalError::TooFewPoses {
+            n,
+            need: 3,
+            what: "alignment",
+        });
+    }
+    let (pm, pd) = (|k| model(k).t, |k| data(k).t);
     match mode {
-        AlignMode::Se3 => umeyama(&pm, &pd, false),
-        AlignMode::Sim3 => umeyama(&pm, &pd, true),
-        AlignMode::PosYaw => align_pos_yaw(&pm, &pd),
+        AlignMode::Se3 => umeyama_by(n, pm, pd, false),
+        AlignMode::Sim3 => umeyama_by(n, pm, pd, true),
+        AlignMode::PosYaw => pos_yaw_by(n, pm, pd),
         AlignMode::None => Ok(Similarity::identity()),
     }
 }

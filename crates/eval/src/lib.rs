@@ -140,18 +140,152 @@ pub fn evaluate(
     let gt_t: Vec<i64> = gt.poses.iter().map(|p| p.t_ns).collect();
     let est_t: Vec<i64> = est.poses.iter().map(|p| p.t_ns).collect();
     let pairs = associate(&gt_t, &est_t, opt.t_max_diff_ns, opt.t_offset_ns)?;
-    let g: Vec<SE3<f64>> = pairs.gt.iter().map(|&k| gt.poses[k].pose).collect();
-    let e: Vec<SE3<f64>> = pairs.est.iter().map(|&k| est.poses[k].pose).collect();
-    if g.len() < 3 {
+    let n = enough(&pairs)?;
+    let g = |k: usize| gt.poses[pairs.gt[k]].pose;
+    let mut ea: Vec<SE3<f64>> = pairs.est.iter().map(|&k| est.poses[k].pose).collect();
+    // NEES aligns the ground truth onto the estimate (its errors are reported after ATE's)
+    let to_est = est
+        .cov
+        .as_ref()
+        .map(|_| align::align_by(opt.align, n, g, |k| ea[k], opt.align_first));
+    let (sim, ate, pos, ori) = ate(opt, n, g, &mut ea)?;
+    let mut warnings = Vec::new();
+    let rpe = rpe(opt, n, g, &ea, &mut warnings)?;
+    let (nees, nees_series) = match (&est.cov, to_est) {
+        (Some(cov), Some(to_est)) => {
+            let mut acc = NeesAcc::new(to_est?, opt.align);
+            for (k, &ie) in pairs.est.iter().enumerate() {
+                acc.push(&g(k), &est.poses[ie].pose, &cov[ie]);
+            }
+            let (r, s) = acc.finish()?;
+            (Some(r), Some(s))
+        }
+        _ => (None, None),
+    };
+    let t0 = est.poses[pairs.est[0]].t_ns;
+    let t_s = pairs
+        .est
+        .iter()
+        .map(|&k| (est.poses[k].t_ns - t0) as f64 * 1e-9)
+        .collect();
+    Ok(Evaluation {
+        report: Report {
+            ate: Some(ate),
+            rpe: Some(rpe),
+            nees,
+        },
+        series: Series {
+            t_s,
+            gt: (0..n).map(g).collect(),
+            est_aligned: ea,
+            pos_err_m: pos,
+            ori_err_deg: ori,
+            nees: nees_series,
+            alignment: sim,
+        },
+        warnings,
+    })
+}
+
+/// [`evaluate`]'s report (no series) of the estimate file `est` (OpenVINS or TUM columns),
+/// read three times instead of held: stamps, then the associated poses, then (20 columns)
+/// the covariances for NEES. It holds ~100 bytes per associated pose (the aligned estimate,
+/// the pair's indices, one error series at a time) where [`evaluate`] holds ~500, so that
+/// the end-of-run evaluation of a long run stays within the run's own memory. The figures
+/// are [`evaluate`]'s bit for bit (same operations in the same order).
+pub fn evaluate_file(
+    gt: &Trajectory,
+    est: &std::path::Path,
+    opt: &EvalOptions,
+) -> Result<(Report, Vec<String>), EvalError> {
+    let mut est_t = Vec::new();
+    let mut with_cov = false;
+    trajectory::for_each_openvins(est, |p, c| {
+        est_t.push(p.t_ns);
+        with_cov = c.is_some();
+        Ok(())
+    })?;
+    let pairs = {
+        let gt_t: Vec<i64> = gt.poses.iter().map(|p| p.t_ns).collect();
+        associate(&gt_t, &est_t, opt.t_max_diff_ns, opt.t_offset_ns)?
+    };
+    drop(est_t);
+    let n = enough(&pairs)?;
+    let g = |k: usize| gt.poses[pairs.gt[k]].pose;
+    // the associated estimates, in pair order (a row may be paired more than once)
+    let mut ea: Vec<SE3<f64>> = Vec::with_capacity(n);
+    let mut row = 0;
+    trajectory::for_each_openvins(est, |p, _| {
+        while ea.len() < n && pairs.est[ea.len()] == row {
+            ea.push(p.pose);
+        }
+        row += 1;
+        Ok(())
+    })?;
+    let to_est = with_cov.then(|| align::align_by(opt.align, n, g, |k| ea[k], opt.align_first));
+    let (_, ate, pos, ori) = ate(opt, n, g, &mut ea)?;
+    drop((pos, ori));
+    let mut warnings = Vec::new();
+    let rpe = rpe(opt, n, g, &ea, &mut warnings)?;
+    drop(ea);
+    let nees = match to_est {
+        Some(to_est) => {
+            let mut acc = NeesAcc::new(to_est?, opt.align);
+            let (mut row, mut k) = (0, 0);
+            trajectory::for_each_openvins(est, |p, c| {
+                while k < n && pairs.est[k] == row {
+                    let c = c.as_ref().expect("every row has a covariance");
+                    acc.push(&g(k), &p.pose, c);
+                    k += 1;
+                }
+                row += 1;
+                Ok(())
+            })?;
+            Some(acc.finish()?.0)
+        }
+        None => None,
+    };
+    Ok((
+        Report {
+            ate: Some(ate),
+            rpe: Some(rpe),
+            nees,
+        },
+        warnings,
+    ))
+}
+
+/// The number of pairs, at least 3.
+fn enough(pairs: &Pairs) -> Result<usize, EvalError> {
+    if pairs.len() < 3 {
         return Err(EvalError::TooFewPoses {
-            n: g.len(),
+            n: pairs.len(),
             need: 3,
             what: "evaluation",
         });
     }
-    let sim = align(opt.align, &g, &e, opt.align_first)?;
-    let ea: Vec<SE3<f64>> = e.iter().map(|p| sim.apply_pose(p)).collect();
-    let (pos, ori) = metrics::ate_errors(&g, &ea);
+    Ok(pairs.len())
+}
+
+/// The alignment, the report and the position and orientation errors per pair of [`ate`].
+type Ate = (Similarity<f64>, AteReport, Vec<f64>, Vec<f64>);
+
+/// Aligns the `n` estimates `ea` onto the ground truth `g(k)` (in place) and computes the ATE.
+fn ate(
+    opt: &EvalOptions,
+    n: usize,
+    g: impl Fn(usize) -> SE3<f64> + Copy,
+    ea: &mut [SE3<f64>],
+) -> Result<Ate, EvalError> {
+    let sim = align::align_by(opt.align, n, g, |k| ea[k], opt.align_first)?;
+    for p in ea.iter_mut() {
+        *p = sim.apply_pose(p);
+    }
+    let (pos, ori): (Vec<f64>, Vec<f64>) = ea
+        .iter()
+        .enumerate()
+        .map(|(k, e)| ((g(k).t - e.t).norm(), metrics::angle_deg(e, &g(k))))
+        .unzip();
     let (ps, os) = (Stats::of(&pos), Stats::of(&ori));
     if !(ps.rmse.is_finite() && os.rmse.is_finite() && sim.s.is_finite()) {
         return Err(EvalError::NotComputable(format!(
@@ -164,7 +298,7 @@ pub fn evaluate(
         align: opt.align,
         align_first: opt.align_first,
         scale: sim.s,
-        n: g.len(),
+        n,
         rmse_m: ps.rmse,
         rmse_deg: os.rmse,
         mean_m: ps.mean,
@@ -176,27 +310,34 @@ pub fn evaluate(
         median_deg: os.median,
         max_deg: os.max,
         std_deg: os.std,
-        final_m: pos[pos.len() - 1],
-        final_deg: ori[ori.len() - 1],
+        final_m: pos[n - 1],
+        final_deg: ori[n - 1],
     };
+    Ok((sim, ate, pos, ori))
+}
 
-    let mut warnings = Vec::new();
+/// RPE over frame deltas and distance segments of the aligned estimates `ea` against `g(k)`;
+/// deltas beyond the sequence go to `warnings`.
+fn rpe(
+    opt: &EvalOptions,
+    n: usize,
+    g: impl Fn(usize) -> SE3<f64> + Copy,
+    ea: &[SE3<f64>],
+    warnings: &mut Vec<String>,
+) -> Result<RpeReport, EvalError> {
+    let err = |i: usize, j: usize| metrics::relative_error_of(&g(i), &g(j), &ea[i], &ea[j]);
     let mut frames = Vec::new();
     for &d in &opt.rpe_deltas {
-        let pr = metrics::frame_pairs(g.len(), d);
+        let pr = metrics::frame_pairs(n, d);
         if pr.is_empty() {
             warnings.push(format!(
-                "RPE frame delta {d} is beyond the sequence of {} associated poses (largest \
-                 usable delta {}); left out",
-                g.len(),
-                g.len() - 1
+                "RPE frame delta {d} is beyond the sequence of {n} associated poses (largest \
+                 usable delta {})",
+                n - 1
             ));
             continue;
         }
-        let (t, r): (Vec<f64>, Vec<f64>) = pr
-            .iter()
-            .map(|&(i, j)| metrics::relative_error(&g, &ea, i, j))
-            .unzip();
+        let (t, r): (Vec<f64>, Vec<f64>) = pr.iter().map(|&(i, j)| err(i, j)).unzip();
         frames.push(RpeDelta {
             delta: d,
             trans_m: Stats::of(&t),
@@ -206,11 +347,10 @@ pub fn evaluate(
     if !opt.rpe_deltas.is_empty() && frames.is_empty() {
         let ds: Vec<String> = opt.rpe_deltas.iter().map(|d| d.to_string()).collect();
         return Err(EvalError::NotComputable(format!(
-            "RPE frame deltas {} are all beyond the sequence of {} associated poses (largest \
+            "RPE frame deltas {} are all beyond the sequence of {n} associated poses (largest \
              usable delta {})",
             ds.join(","),
-            g.len(),
-            g.len() - 1
+            n - 1
         )));
     }
     if let Some(f) = frames
@@ -222,7 +362,8 @@ pub fn evaluate(
             f.delta, f.trans_m.rmse, f.rot_deg.rmse
         )));
     }
-    let path_m: f64 = g.windows(2).map(|w| (w[1].t - w[0].t).norm()).sum();
+    let dist = metrics::path_distances(n, g);
+    let path_m = dist[n - 1];
     let lengths = opt
         .rpe_lengths
         .clone()
@@ -230,12 +371,12 @@ pub fn evaluate(
     let segments = lengths
         .iter()
         .filter_map(|&l| {
-            let pr = metrics::segment_pairs(&g, l, SEGMENT_LENGTH_TOL_M);
-            (!pr.is_empty()).then(|| {
-                let (t, r): (Vec<f64>, Vec<f64>) = pr
-                    .iter()
-                    .map(|&(i, j)| metrics::relative_error(&g, &ea, i, j))
-                    .unzip();
+            let (t, r): (Vec<f64>, Vec<f64>) = (0..n)
+                .filter_map(|i| {
+                    metrics::segment_end(&dist, i, l, SEGMENT_LENGTH_TOL_M).map(|j| err(i, j))
+                })
+                .unzip();
+            (!t.is_empty()).then(|| {
                 let (ts, rs) = (Stats::of(&t), Stats::of(&r));
                 RpeSegment {
                     length_m: l,
@@ -256,41 +397,10 @@ pub fn evaluate(
             sg.length_m, sg.trans_m.rmse, sg.rot_deg.rmse
         )));
     }
-    let rpe = RpeReport {
+    Ok(RpeReport {
         path_length_m: path_m,
         frames,
         segments,
-    };
-
-    let (nees, nees_series) = match &est.cov {
-        Some(cov) => {
-            let (n, s) = nees(opt, &g, &e, &pairs, cov)?;
-            (Some(n), Some(s))
-        }
-        None => (None, None),
-    };
-    let t0 = est.poses[pairs.est[0]].t_ns;
-    let t_s = pairs
-        .est
-        .iter()
-        .map(|&k| (est.poses[k].t_ns - t0) as f64 * 1e-9)
-        .collect();
-    Ok(Evaluation {
-        report: Report {
-            ate: Some(ate),
-            rpe: Some(rpe),
-            nees,
-        },
-        series: Series {
-            t_s,
-            gt: g,
-            est_aligned: ea,
-            pos_err_m: pos,
-            ori_err_deg: ori,
-            nees: nees_series,
-            alignment: sim,
-        },
-        warnings,
     })
 }
 
@@ -299,68 +409,83 @@ type Cov = trajectory::PoseCov;
 /// Per-pair orientation and position NEES (NaN where skipped).
 type NeesSeries = (Vec<f64>, Vec<f64>);
 
-/// NEES as ov_eval: errors of the estimate against the ground truth aligned onto the estimate
-/// with the same method (ov_eval aligns only the position this way and takes the orientation
-/// error unaligned; with `none`, the reference summaries' setting, both are the same). Pairs whose
-/// covariance is not positive definite are skipped and counted.
-fn nees(
-    opt: &EvalOptions,
-    g: &[SE3<f64>],
-    e: &[SE3<f64>],
-    pairs: &Pairs,
-    cov: &[Cov],
-) -> Result<(NeesReport, NeesSeries), EvalError> {
-    let to_est = align(opt.align, e, g, opt.align_first)?;
-    let (mut no, mut np) = (Vec::new(), Vec::new());
-    let (mut so, mut sp) = (Vec::new(), Vec::new());
-    let mut skipped = 0;
-    for (k, &ie) in pairs.est.iter().enumerate() {
-        let (co, cp) = &cov[ie];
-        let eo = metrics::ori_error(&to_est.apply_pose(&g[k]), &e[k]);
-        let ep = to_est.apply_point(&g[k].t) - e[k].t;
-        match (
+/// NEES as ov_eval, one pair at a time: errors of the estimate against the ground truth
+/// aligned onto the estimate with the same method (ov_eval aligns only the position this way
+/// and takes the orientation error unaligned; with `none`, the reference summaries' setting,
+/// both are the same). Pairs whose covariance is not positive definite are skipped and
+/// counted.
+struct NeesAcc {
+    to_est: Similarity<f64>,
+    mode: AlignMode,
+    /// NEES of the pairs used, orientation and position.
+    used: (Vec<f64>, Vec<f64>),
+    /// Per pair, NaN where skipped.
+    series: NeesSeries,
+    skipped: usize,
+}
+
+impl NeesAcc {
+    fn new(to_est: Similarity<f64>, mode: AlignMode) -> Self {
+        Self {
+            to_est,
+            mode,
+            used: Default::default(),
+            series: Default::default(),
+            skipped: 0,
+        }
+    }
+
+    fn push(&mut self, g: &SE3<f64>, e: &SE3<f64>, (co, cp): &Cov) {
+        let eo = metrics::ori_error(&self.to_est.apply_pose(g), e);
+        let ep = self.to_est.apply_point(&g.t) - e.t;
+        let (a, b) = match (
             metrics::mahalanobis_sq(&eo, co),
             metrics::mahalanobis_sq(&ep, cp),
         ) {
             (Some(a), Some(b)) => {
-                no.push(a);
-                np.push(b);
-                so.push(a);
-                sp.push(b);
+                self.used.0.push(a);
+                self.used.1.push(b);
+                (a, b)
             }
             _ => {
-                skipped += 1;
-                so.push(f64::NAN);
-                sp.push(f64::NAN);
+                self.skipped += 1;
+                (f64::NAN, f64::NAN)
             }
+        };
+        self.series.0.push(a);
+        self.series.1.push(b);
+    }
+
+    fn finish(self) -> Result<(NeesReport, NeesSeries), EvalError> {
+        let (no, np) = &self.used;
+        if no.is_empty() {
+            return Err(EvalError::NotComputable(format!(
+                "NEES cannot be computed: no covariance of the {} associated poses was \
+                 positive definite (all {} skipped)",
+                self.series.0.len(),
+                self.skipped
+            )));
         }
+        let (a, b) = (Stats::of(no), Stats::of(np));
+        if !(a.mean.is_finite() && b.mean.is_finite()) {
+            return Err(EvalError::NotComputable(format!(
+                "NEES is not finite (orientation {}, position {})",
+                a.mean, b.mean
+            )));
+        }
+        Ok((
+            NeesReport {
+                align: self.mode,
+                ori: a.mean,
+                pos: b.mean,
+                ori_median: a.median,
+                pos_median: b.median,
+                n: no.len(),
+                skipped: self.skipped,
+            },
+            self.series,
+        ))
     }
-    if no.is_empty() {
-        return Err(EvalError::NotComputable(format!(
-            "NEES cannot be computed: no covariance of the {} associated poses was positive \
-             definite (all {skipped} skipped)",
-            pairs.est.len()
-        )));
-    }
-    let (a, b) = (Stats::of(&no), Stats::of(&np));
-    if !(a.mean.is_finite() && b.mean.is_finite()) {
-        return Err(EvalError::NotComputable(format!(
-            "NEES is not finite (orientation {}, position {})",
-            a.mean, b.mean
-        )));
-    }
-    Ok((
-        NeesReport {
-            align: opt.align,
-            ori: a.mean,
-            pos: b.mean,
-            ori_median: a.median,
-            pos_median: b.median,
-            n: no.len(),
-            skipped,
-        },
-        (so, sp),
-    ))
 }
 
 #[cfg(test)]

@@ -76,8 +76,18 @@ pub fn ate_errors(gt: &[SE3<f64>], est: &[SE3<f64>]) -> (Vec<f64>, Vec<f64>) {
 /// Relative pose error of the pair (i, j): E = (Q_iᵀ Q_j)⁻¹ (P_iᵀ P_j) with Q ground truth and
 /// P estimate (evo `rpe_base`, ov_eval `T_error_in_c2`); returns (|t_E| m, |Log R_E| deg).
 pub fn relative_error(gt: &[SE3<f64>], est: &[SE3<f64>], i: usize, j: usize) -> (f64, f64) {
-    let q = gt[i].inverse() * gt[j];
-    let p = est[i].inverse() * est[j];
+    relative_error_of(&gt[i], &gt[j], &est[i], &est[j])
+}
+
+/// [`relative_error`] of the ground-truth poses `(q_i, q_j)` and estimates `(p_i, p_j)`.
+pub fn relative_error_of(
+    q_i: &SE3<f64>,
+    q_j: &SE3<f64>,
+    p_i: &SE3<f64>,
+    p_j: &SE3<f64>,
+) -> (f64, f64) {
+    let q = q_i.inverse() * *q_j;
+    let p = p_i.inverse() * *p_j;
     let e = q.inverse() * p;
     (e.t.norm(), e.r.log().norm().to_degrees())
 }
@@ -93,40 +103,53 @@ pub fn frame_pairs(n: usize, delta: usize) -> Vec<(usize, usize)> {
 /// ground-truth distance is nearest to d_i + `length`, if that difference is below
 /// `max_dist_diff` (first such index on ties).
 pub fn segment_pairs(gt: &[SE3<f64>], length: f64, max_dist_diff: f64) -> Vec<(usize, usize)> {
-    let mut dist = Vec::with_capacity(gt.len());
+    let dist = path_distances(gt.len(), |k| gt[k]);
+    segment_pairs_of(&dist, length, max_dist_diff)
+}
+
+/// Accumulated distance along the `n` poses `gt(k)`, m (0 at the first).
+pub fn path_distances(n: usize, gt: impl Fn(usize) -> SE3<f64>) -> Vec<f64> {
+    let mut dist = Vec::with_capacity(n);
     let mut acc = 0.0;
-    for (k, p) in gt.iter().enumerate() {
-        if k > 0 {
-            acc += (p.t - gt[k - 1].t).norm();
+    let mut prev: Option<SE3<f64>> = None;
+    for k in 0..n {
+        let p = gt(k);
+        if let Some(q) = prev {
+            acc += (p.t - q.t).norm();
         }
         dist.push(acc);
+        prev = Some(p);
     }
-    let mut out = Vec::new();
-    for i in 0..dist.len() {
-        let target = dist[i] + length;
-        let tail = &dist[i..];
-        // Distances are non-decreasing: the nearest is at the crossing of `target`.
-        let k = tail.partition_point(|&d| d < target);
-        let mut best: Option<(usize, f64)> = None;
-        if k > 0 {
-            // First index of the plateau holding tail[k − 1] (strict `<` keeps the first).
-            let v = tail[k - 1];
-            let lo = tail.partition_point(|&d| d < v);
-            best = Some((lo, (v - target).abs()));
-        }
-        if k < tail.len() {
-            let e = (tail[k] - target).abs();
-            if best.is_none_or(|(_, b)| e < b) {
-                best = Some((k, e));
-            }
-        }
-        if let Some((j, e)) = best
-            && e < max_dist_diff
-        {
-            out.push((i, i + j));
+    dist
+}
+
+/// [`segment_pairs`] from the accumulated distances [`path_distances`].
+pub fn segment_pairs_of(dist: &[f64], length: f64, max_dist_diff: f64) -> Vec<(usize, usize)> {
+    (0..dist.len())
+        .filter_map(|i| segment_end(dist, i, length, max_dist_diff).map(|j| (i, j)))
+        .collect()
+}
+
+/// The end of the segment of `length` starting at `i` (see [`segment_pairs`]), if any.
+pub fn segment_end(dist: &[f64], i: usize, length: f64, max_dist_diff: f64) -> Option<usize> {
+    let target = dist[i] + length;
+    let tail = &dist[i..];
+    // Distances are non-decreasing: the nearest is at the crossing of `target`.
+    let k = tail.partition_point(|&d| d < target);
+    let mut best: Option<(usize, f64)> = None;
+    if k > 0 {
+        // First index of the plateau holding tail[k − 1] (strict `<` keeps the first).
+        let v = tail[k - 1];
+        let lo = tail.partition_point(|&d| d < v);
+        best = Some((lo, (v - target).abs()));
+    }
+    if k < tail.len() {
+        let e = (tail[k] - target).abs();
+        if best.is_none_or(|(_, b)| e < b) {
+            best = Some((k, e));
         }
     }
-    out
+    best.and_then(|(j, e)| (e < max_dist_diff).then_some(i + j))
 }
 
 /// Quadratic form eᵀ P⁻¹ e by Cholesky; `None` if P is not positive definite.

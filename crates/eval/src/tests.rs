@@ -1075,3 +1075,56 @@ fn se3_pairs(gt: &Trajectory, est: &Trajectory) -> Pairs {
     let t = |t: &Trajectory| t.poses.iter().map(|p| p.t_ns).collect::<Vec<_>>();
     associate(&t(gt), &t(est), 10_000_000, 0).unwrap()
 }
+
+#[test]
+fn the_file_evaluation_equals_the_in_memory_one_bit_for_bit() {
+    let d = tempfile::tempdir().unwrap();
+    let (gt, est) = synthetic(5);
+    // the estimate at twice the ground truth's rate: ground truth is the shorter side, and
+    // estimates are paired in its order (an estimate may be paired twice)
+    let sparse_gt = Trajectory::from_poses(gt.poses.iter().step_by(2).cloned().collect());
+    let no_cov = Trajectory::from_poses(est.poses.clone());
+    let mut checked = 0;
+    for (name, gt, est) in [
+        ("cov", &gt, &est),
+        ("tum", &gt, &no_cov),
+        ("sparse-gt", &sparse_gt, &est),
+    ] {
+        let p = d.path().join(format!("{name}.txt"));
+        trajectory::write_openvins(&p, est).unwrap();
+        let back = trajectory::read_openvins(&p).unwrap();
+        for align in [
+            AlignMode::None,
+            AlignMode::Se3,
+            AlignMode::Sim3,
+            AlignMode::PosYaw,
+        ] {
+            for first in [None, Some(1), Some(50)] {
+                let opt = EvalOptions {
+                    align,
+                    align_first: first,
+                    rpe_deltas: vec![1, 10, 100_000],
+                    ..opts(align)
+                };
+                let mem = evaluate(gt, &back, &opt);
+                let file = evaluate_file(gt, &p, &opt);
+                match (mem, file) {
+                    (Ok(m), Ok((r, w))) => {
+                        // Debug prints every f64 exactly
+                        assert_eq!(
+                            format!("{:?}", m.report),
+                            format!("{r:?}"),
+                            "{name} {align}"
+                        );
+                        assert_eq!(m.warnings, w);
+                        assert_eq!(m.report.nees.is_some(), est.cov.is_some());
+                        checked += 1;
+                    }
+                    (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+                    (m, f) => panic!("{name} {align} {first:?}: {m:?} vs {f:?}"),
+                }
+            }
+        }
+    }
+    assert!(checked >= 30, "{checked}");
+}

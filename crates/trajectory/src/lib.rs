@@ -17,9 +17,9 @@ mod text;
 mod write;
 
 pub use read::{
-    find_kitti_times, kitti_times_candidates, read_auto, read_euroc, read_euroc_states, read_kitti,
-    read_kitti_at_rate, read_openvins, read_openvins_cov6, read_tum, read_tum_with_cov6,
-    sniff_format,
+    find_kitti_times, for_each_openvins, kitti_times_candidates, read_auto, read_euroc,
+    read_euroc_states, read_kitti, read_kitti_at_rate, read_openvins, read_openvins_cov6, read_tum,
+    read_tum_with_cov6, sniff_format,
 };
 pub use text::{format_seconds, parse_seconds_ns};
 pub use write::{

@@ -75,11 +75,16 @@ fn sym3(u: &[f64]) -> [[f64; 3]; 3] {
     [[u[0], u[1], u[2]], [u[1], u[3], u[4]], [u[2], u[4], u[5]]]
 }
 
-/// Reads whitespace-separated pose lines `t tx ty tz qx qy qz qw [cov12]`.
-fn read_tum_like(path: &Path, allow_cov: bool) -> Result<Trajectory> {
+/// Streams whitespace-separated pose lines `t tx ty tz qx qy qz qw [cov12]`, calling
+/// `row(pose, cov)` for each (validated as the whole-file readers do); returns the row count.
+fn for_each_tum_like(
+    path: &Path,
+    allow_cov: bool,
+    mut row: impl FnMut(StampedPose, Option<PoseCov>) -> Result<()>,
+) -> Result<usize> {
     let mut lines = Lines::open(path)?;
-    let mut poses = Vec::new();
-    let mut covs: Vec<PoseCov> = Vec::new();
+    let mut n = 0;
+    let mut with_cov = None;
     let mut prev = None;
     while let Some((ln, s)) = lines.next_line()? {
         let f = fields(s, false);
@@ -90,7 +95,7 @@ fn read_tum_like(path: &Path, allow_cov: bool) -> Result<Trajectory> {
             "8 fields (t tx ty tz qx qy qz qw)"
         };
         expect_cols(path, ln, &f, ok, what)?;
-        if !poses.is_empty() && (f.len() == 20) == covs.is_empty() {
+        if *with_cov.get_or_insert(f.len() == 20) != (f.len() == 20) {
             return Err(perr(path, ln, "mixes lines with and without covariance"));
         }
         let t = seconds(path, ln, f[0])?;
@@ -98,20 +103,47 @@ fn read_tum_like(path: &Path, allow_cov: bool) -> Result<Trajectory> {
         prev = Some(t);
         let v: [f64; 7] = nums(path, ln, &f, 1)?;
         let r = quat(path, ln, v[6], v[3], v[4], v[5])?;
-        poses.push(StampedPose {
-            t_ns: t,
-            pose: SE3::new(r, Vector3::new(v[0], v[1], v[2])),
-        });
-        if f.len() == 20 {
+        let cov = if f.len() == 20 {
             let c: [f64; 12] = nums(path, ln, &f, 8)?;
-            covs.push((sym3(&c[..6]), sym3(&c[6..])));
-        }
+            Some((sym3(&c[..6]), sym3(&c[6..])))
+        } else {
+            None
+        };
+        row(
+            StampedPose {
+                t_ns: t,
+                pose: SE3::new(r, Vector3::new(v[0], v[1], v[2])),
+            },
+            cov,
+        )?;
+        n += 1;
     }
-    if poses.is_empty() {
+    if n == 0 {
         return Err(empty(path));
     }
+    Ok(n)
+}
+
+fn read_tum_like(path: &Path, allow_cov: bool) -> Result<Trajectory> {
+    let mut poses = Vec::new();
+    let mut covs: Vec<PoseCov> = Vec::new();
+    for_each_tum_like(path, allow_cov, |p, c| {
+        poses.push(p);
+        covs.extend(c);
+        Ok(())
+    })?;
     let cov = (!covs.is_empty()).then_some(covs);
     Ok(Trajectory { poses, cov })
+}
+
+/// Streams an OpenVINS (or TUM) trajectory file as [`read_openvins`] reads it, one
+/// `row(pose, covariance)` call per line, without holding the file: for evaluations of long
+/// runs. Returns the number of rows.
+pub fn for_each_openvins(
+    path: &Path,
+    row: impl FnMut(StampedPose, Option<PoseCov>) -> Result<()>,
+) -> Result<usize> {
+    for_each_tum_like(path, true, row)
 }
 
 /// Reads a TUM file: `t tx ty tz qx qy qz qw` per line, t in seconds.
