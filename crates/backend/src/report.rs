@@ -328,29 +328,29 @@ impl RunReport {
             Some(gt) => {
                 let kept =
                     matches!(est, Estimates::Kept).then(|| estimates_trajectory(&out.estimates));
+                let read_back = |e: &dyn std::fmt::Display| {
+                    format!("the estimates could not be read back: {e}")
+                };
                 let evaluate = |align| {
                     let opt = EvalOptions {
                         align,
                         ..EvalOptions::default()
                     };
-                    match (est, &kept) {
-                        (_, Some(t)) => eval::evaluate(gt, t, &opt).map(|ev| ev.report),
+                    let r = match (est, &kept) {
                         (Estimates::File(p), _) => eval::evaluate_file(gt, p, &opt).map(|r| r.0),
-                        _ => unreachable!("kept or a file"),
-                    }
-                    .map_err(|e| match e {
-                        eval::EvalError::Trajectory(e) => {
-                            format!("the estimates could not be read back: {e}")
+                        (Estimates::Unreadable(why), _) => return Err(read_back(&why)),
+                        (Estimates::Kept, t) => {
+                            let empty = Trajectory::default();
+                            eval::evaluate(gt, t.as_ref().unwrap_or(&empty), &opt)
+                                .map(|ev| ev.report)
                         }
+                    };
+                    r.map_err(|e| match e {
+                        eval::EvalError::Trajectory(e) => read_back(&e),
                         e => e.to_string(),
                     })
                 };
-                let first = match est {
-                    Estimates::Unreadable(why) => {
-                        Err(format!("the estimates could not be read back: {why}"))
-                    }
-                    _ => evaluate(info.align),
-                };
+                let first = evaluate(info.align);
                 match first {
                     Ok(r) => {
                         ate = r.ate;

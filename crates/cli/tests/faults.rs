@@ -338,7 +338,7 @@ fn every_fault_is_survived_and_counted() {
 }
 
 #[test]
-#[ignore = "the full table, ~3 min in release: cargo test --release --test faults -- --ignored --nocapture"]
+#[ignore = "the full table, ~4 min in release: cargo test --release --test faults -- --ignored --nocapture"]
 fn fault_matrix() {
     let tmp = tempfile::tempdir().unwrap();
     let combos = [

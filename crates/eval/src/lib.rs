@@ -222,6 +222,9 @@ pub fn evaluate_file(
         row += 1;
         Ok(())
     })?;
+    if ea.len() != n {
+        return Err(changed(est));
+    }
     let to_est = with_cov.then(|| align::align_by(opt.align, n, g, |k| ea[k], opt.align_first));
     let (_, ate, pos, ori) = ate(opt, n, g, &mut ea)?;
     drop((pos, ori));
@@ -231,16 +234,21 @@ pub fn evaluate_file(
     let nees = match to_est {
         Some(to_est) => {
             let mut acc = NeesAcc::new(to_est?, opt.align);
-            let (mut row, mut k) = (0, 0);
+            let (mut row, mut k, mut same) = (0, 0, true);
             trajectory::for_each_openvins(est, |p, c| {
                 while k < n && pairs.est[k] == row {
-                    let c = c.as_ref().expect("every row has a covariance");
-                    acc.push(&g(k), &p.pose, c);
+                    match &c {
+                        Some(c) => acc.push(&g(k), &p.pose, c),
+                        None => same = false,
+                    }
                     k += 1;
                 }
                 row += 1;
                 Ok(())
             })?;
+            if !(same && k == n) {
+                return Err(changed(est));
+            }
             Some(acc.finish()?.0)
         }
         None => None,
@@ -252,6 +260,14 @@ pub fn evaluate_file(
             nees,
         },
         warnings,
+    ))
+}
+
+/// [`evaluate_file`]'s error for a file that changed between its reads.
+fn changed(path: &std::path::Path) -> EvalError {
+    EvalError::NotComputable(format!(
+        "{}: the file changed while it was evaluated",
+        path.display()
     ))
 }
 
@@ -332,7 +348,7 @@ fn rpe(
         if pr.is_empty() {
             warnings.push(format!(
                 "RPE frame delta {d} is beyond the sequence of {n} associated poses (largest \
-                 usable delta {})",
+                 usable delta {}); left out",
                 n - 1
             ));
             continue;
