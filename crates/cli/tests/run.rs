@@ -116,16 +116,26 @@ fn argument_errors_exit_2() {
 }
 
 fn simulate_stream(dir: &Path) {
+    simulate(dir, "stream", "8");
+}
+
+/// `rootvio simulate --out DIR --format FORMAT --duration SECS --quiet`, which must succeed.
+fn simulate(dir: &Path, format: &str, secs: &str) {
     let o = rootvio(&[
         "simulate",
         "--out",
         dir.to_str().unwrap(),
         "--format",
-        "stream",
+        format,
         "--duration",
-        "8",
+        secs,
+        "--quiet",
     ]);
-    assert!(o.status.success(), "simulate failed: {}", stderr(&o));
+    assert!(
+        o.status.success(),
+        "simulate {format} failed: {}",
+        stderr(&o)
+    );
 }
 
 /// The whole path (open, ground truth, pipeline, back end) on a stream: whatever the back end
@@ -300,17 +310,7 @@ fn runs_on_rendered_images_euroc_and_mcap() {
     let d = tempfile::tempdir().unwrap();
     for (format, secs) in [("euroc", "4"), ("mcap", "3")] {
         let ds = d.path().join(format);
-        let o = rootvio(&[
-            "simulate",
-            "--out",
-            ds.to_str().unwrap(),
-            "--format",
-            format,
-            "--duration",
-            secs,
-            "--quiet",
-        ]);
-        assert!(o.status.success(), "simulate {format}: {}", stderr(&o));
+        simulate(&ds, format, secs);
         let backends: &[(&str, &str)] = if format == "euroc" {
             &[("smoother", "f32"), ("filter", "f64")]
         } else {
@@ -363,17 +363,7 @@ fn runs_on_rendered_images_euroc_and_mcap() {
 fn runs_are_bit_identical_across_thread_counts_and_repeats() {
     let d = tempfile::tempdir().unwrap();
     let ds = d.path().join("euroc");
-    let o = rootvio(&[
-        "simulate",
-        "--out",
-        ds.to_str().unwrap(),
-        "--format",
-        "euroc",
-        "--duration",
-        "4",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "simulate: {}", stderr(&o));
+    simulate(&ds, "euroc", "4");
     for backend in ["smoother", "filter"] {
         let run = |threads: &str, tag: &str| {
             let traj = d.path().join(format!("{backend}-{tag}.txt"));
@@ -420,17 +410,7 @@ fn runs_are_bit_identical_across_thread_counts_and_repeats() {
 fn sigint_writes_partial_outputs() {
     let d = tempfile::tempdir().unwrap();
     let ds = d.path().join("long");
-    let o = rootvio(&[
-        "simulate",
-        "--out",
-        ds.to_str().unwrap(),
-        "--format",
-        "stream",
-        "--duration",
-        "300",
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    simulate(&ds, "stream", "300");
     let (traj, report) = (d.path().join("est.tum"), d.path().join("r.json"));
     let rec = d.path().join("run.mcap");
     let child = Command::new(env!("CARGO_BIN_EXE_rootvio"))
