@@ -68,6 +68,10 @@ pub struct TrackParams {
     pub max_recovered_dist2: f32,
 }
 
+/// How far (level px) the backward track of [`track_fb`] is started from its answer per
+/// pyramid level it uses: level 0 alone within this, one more level per doubling.
+const BACK_REACH_PX: f32 = 1.0;
+
 /// Template slots: the pattern points in pattern order, or the 8×8 block holding them.
 const SLOTS: usize = 64;
 
@@ -694,8 +698,10 @@ fn track_impl(
     Some(t)
 }
 
-/// [`track`] forward, then back from the result (starting at `result − (guess − p_old)`);
-/// the track is kept if the round trip lands within `max_recovered_dist2` of `p_old`.
+/// [`track`] forward, then back from the result (starting at `result − (guess − p_old)`, on
+/// only the coarse levels needed to cover how far the forward track moved from its guess, see
+/// [`BACK_REACH_PX`]; tracking 1.91 → 1.55 ms per bench frame); the track is kept if the round
+/// trip lands within `max_recovered_dist2` of `p_old`.
 pub fn track_fb(
     old: &Pyramid,
     new: &Pyramid,
@@ -738,7 +744,19 @@ fn track_fb_impl(
         fwd[0] - (guess[0] - p_old[0]),
         fwd[1] - (guess[1] - p_old[1]),
     ];
-    let back = track_impl(new, old, fwd, back_guess, lay, p)?;
+    // The way back starts as far from its answer as the way there ended from its guess: the
+    // coarse levels are needed only to cover that distance (BACK_REACH_PX per level).
+    let (ex, ey) = (fwd[0] - guess[0], fwd[1] - guess[1]);
+    let reach = (ex * ex + ey * ey).sqrt() / BACK_REACH_PX;
+    let mut back_levels = 0;
+    while back_levels < p.levels && reach >= (1u32 << back_levels) as f32 {
+        back_levels += 1;
+    }
+    let pb = TrackParams {
+        levels: back_levels,
+        ..*p
+    };
+    let back = track_impl(new, old, fwd, back_guess, lay, &pb)?;
     let (dx, dy) = (back[0] - p_old[0], back[1] - p_old[1]);
     (dx * dx + dy * dy < p.max_recovered_dist2).then_some(fwd)
 }

@@ -264,6 +264,44 @@ fn tracking_recovers_synthetic_shift_and_rotation() {
     assert!(track(&p0, &p0, [1.0, 1.0], [1.0, 1.0], &pattern, &params()).is_none());
 }
 
+/// The forward–backward check rejects tracks into an unrelated image, whatever the guess (the
+/// backward track uses only the levels that cover how far the forward one moved: a wrong
+/// forward result must still fail the round trip), and keeps correct tracks from a guess
+/// 9 px off.
+#[test]
+fn forward_backward_check_rejects_unrelated_images_and_keeps_offset_guesses() {
+    let (w, h) = (320, 240);
+    let img0 = Texture::new(11).render(w, h, 0.0, [0.0, 0.0], 1.0);
+    let other = Texture::new(12).render(w, h, 0.0, [0.0, 0.0], 1.0);
+    let t = [4.0f32, -3.0];
+    let shifted = Texture::new(11).render(w, h, 0.0, t, 1.0);
+    let pattern = Pattern::Pattern51.points();
+    let p0 = Pyramid::from_f32(img0, 3);
+    let (p_other, p_shift) = (Pyramid::from_f32(other, 3), Pyramid::from_f32(shifted, 3));
+    let (mut wrong, mut kept, mut n) = (0, 0, 0);
+    for gy in 0..6 {
+        for gx in 0..8 {
+            let p = [40.0 + gx as f32 * 33.3, 40.0 + gy as f32 * 31.7];
+            for guess in [p, [p[0] + 6.0, p[1] - 5.0]] {
+                n += 1;
+                wrong += track_fb(&p0, &p_other, p, guess, &pattern, &params()).is_some() as usize;
+            }
+            let truth = moved(p, 0.0, t, w, h);
+            let guess = [truth[0] + 7.0, truth[1] + 5.5];
+            if let Some(got) = track_fb(&p0, &p_shift, p, guess, &pattern, &params()) {
+                let e = ((got[0] - truth[0]).powi(2) + (got[1] - truth[1]).powi(2)).sqrt();
+                assert!(e < 0.3, "{p:?}: {e} px off");
+                kept += 1;
+            }
+        }
+    }
+    assert!(
+        wrong * 20 <= n,
+        "{wrong} of {n} tracks into an unrelated image kept"
+    );
+    assert!(kept >= 44, "{kept} of 48 kept from a guess 9 px off");
+}
+
 #[test]
 fn config_serde_defaults_and_unknown_fields() {
     let c: FrontEndConfig = serde_json::from_str("{}").unwrap();
