@@ -234,6 +234,26 @@ struct Tracker {
     last_t: Option<i64>,
     /// Times the tracks were ended for a gap of more than [`TRACK_GAP_NS`] between frames.
     gap_resets: u64,
+    /// The front end's own rayon pool (see [`frontend_threads`]); `None`: the global pool.
+    pool: Option<rayon::ThreadPool>,
+}
+
+/// Threads of the front end's rayon pool in `rootvio run`: `RAYON_NUM_THREADS` when set,
+/// else one fewer than the cores, so that the back end (the pipeline's slowest stage, on its
+/// own thread) keeps a core: on 2 cores the front end then tracks on one thread, and a 20 s
+/// rendered sequence runs faster end to end than with a 2-thread front end (medians of 5:
+/// f64 6.2 → 6.7× real time, f32 7.1 → 8.0×).
+fn frontend_threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|n| *n > 0)
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .saturating_sub(1)
+                .max(1)
+        })
 }
 
 /// Tracks are not continued across a longer time without images, ns (dropped or frozen frames):
@@ -255,6 +275,11 @@ impl Tracker {
             mcap: None,
             last_t: None,
             gap_resets: 0,
+            pool: rayon::ThreadPoolBuilder::new()
+                .num_threads(frontend_threads())
+                .thread_name(|i| format!("frontend-{i}"))
+                .build()
+                .ok(),
         }
     }
 
@@ -294,7 +319,12 @@ impl FrontStage for Tracker {
             self.gap_resets += 1;
         }
         self.last_t = Some(frame.t_ns);
-        let out = self.fe.process(frame).map_err(|e| e.to_string())?;
+        let fe = &mut self.fe;
+        let out = match &self.pool {
+            Some(pool) => pool.install(|| fe.process(frame)),
+            None => fe.process(frame),
+        }
+        .map_err(|e| e.to_string())?;
         let s = self.fe.stats();
         self.frames += 1;
         self.alive += s.alive as u64;
