@@ -6,18 +6,10 @@
 //! made once per test and copied and damaged per case.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{rootvio, stderr};
 
 /// Exit code 2 and exactly one line `rootvio: error: …` containing every needle.
 fn assert_one_line_error(o: &Output, needles: &[&str]) {

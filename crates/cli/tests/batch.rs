@@ -7,12 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::SystemTime;
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
+mod common;
+use common::rootvio;
 
 fn text(o: &Output) -> String {
     format!(

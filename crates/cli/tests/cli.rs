@@ -2,12 +2,8 @@
 
 use std::process::Command;
 
-fn rootvio(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
+mod common;
+use common::rootvio;
 
 #[test]
 fn help_lists_every_subcommand() {

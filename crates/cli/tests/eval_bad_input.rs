@@ -3,19 +3,11 @@
 //! (or a warning line for a partly usable request).
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{rootvio, stderr};
 
 /// Asserts exit code 2 and a single `rootvio: error:` line; returns it.
 #[track_caller]

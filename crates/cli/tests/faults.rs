@@ -19,18 +19,13 @@
 
 use rootvio::cmd_corrupt::{FaultName, FaultSpec, Injected, corrupt};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use trajectory::Trajectory;
+
+mod common;
+use common::rootvio;
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-fn rootvio(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
 }
 
 fn simulate(out: &Path, format: &str, duration: &str) {

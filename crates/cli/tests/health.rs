@@ -3,22 +3,9 @@
 //! definite throughout; and, behind `#[ignore]`, the many-seed measurement.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
-
-fn ok(o: &Output, what: &str) {
-    assert!(
-        o.status.success(),
-        "{what}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+mod common;
+use common::{ok, rootvio};
 
 fn simulate(dir: &Path, secs: &str, seed: &str) {
     let o = rootvio(&[

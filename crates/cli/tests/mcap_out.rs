@@ -5,22 +5,10 @@ use foxglove::schemas::{CompressedImage, ImageAnnotations, PointCloud, PoseInFra
 use prost::Message;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
-
-fn ok(o: &Output, what: &str) {
-    assert!(
-        o.status.success(),
-        "{what}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+mod common;
+use common::{ok, rootvio};
 
 /// Per topic: schema name, schema encoding, message encoding, message count (summary).
 type Channels = BTreeMap<String, (String, String, String, u64)>;

@@ -5,20 +5,8 @@ use rootvio::run_config::RunConfig;
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn rootvio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rootvio"))
-        .args(args)
-        .output()
-        .expect("spawn rootvio")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
+mod common;
+use common::{rootvio, stderr, stdout};
 
 /// Exit code 2 and exactly one line `rootvio: error: …` containing `needle`.
 fn assert_one_line_error(o: &Output, needle: &str) {

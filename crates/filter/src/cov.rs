@@ -571,17 +571,18 @@ impl<S: SqrtScalar> Cov<S> {
         eig_every: u64,
     ) {
         let eig = eig_every > 0 && frame.is_multiple_of(eig_every);
-        let (name, min, finite, rel) = match self {
-            Cov::Srf { u, .. } => {
-                let n = u.ncols();
-                let finite = (0..n).all(|j| (0..=j).all(|i| u[(i, j)].f64().is_finite()));
-                let min = (0..n)
-                    .map(|i| u[(i, i)].f64().abs())
-                    .fold(f64::INFINITY, f64::min);
-                let rel =
-                    (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue_jtj(u.as_ref()));
-                ("srf_min_abs_diag_u", min, finite, rel)
-            }
+        // a square-root factor: smallest |diagonal|, λ ratio of its Gram matrix from its SVD
+        let triangular = |r: MatRef<'_, S>| {
+            let n = r.ncols();
+            let finite = (0..n).all(|j| (0..=j).all(|i| r[(i, j)].f64().is_finite()));
+            let min = (0..n)
+                .map(|i| r[(i, i)].f64().abs())
+                .fold(f64::INFINITY, f64::min);
+            let rel = (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue_jtj(r));
+            (min, finite, rel)
+        };
+        let (name, (min, finite, rel)) = match self {
+            Cov::Srf { u, .. } => ("srf_min_abs_diag_u", triangular(u.as_ref())),
             Cov::Ekf { p } => {
                 let n = p.ncols();
                 let finite = (0..n).all(|j| (0..n).all(|i| p[(i, j)].f64().is_finite()));
@@ -589,19 +590,9 @@ impl<S: SqrtScalar> Cov<S> {
                     .map(|i| p[(i, i)].f64())
                     .fold(f64::INFINITY, f64::min);
                 let rel = (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue(p.as_ref()));
-                ("ekf_min_diag_p", min, finite, rel)
+                ("ekf_min_diag_p", (min, finite, rel))
             }
-            Cov::Srif(f) => {
-                let r = &f.r;
-                let n = r.ncols();
-                let finite = (0..n).all(|j| (0..=j).all(|i| r[(i, j)].f64().is_finite()));
-                let min = (0..n)
-                    .map(|i| r[(i, i)].f64().abs())
-                    .fold(f64::INFINITY, f64::min);
-                let rel =
-                    (eig && finite).then(|| sqrt::gauge::relative_min_eigenvalue_jtj(r.as_ref()));
-                ("srif_min_abs_diag_r", min, finite, rel)
-            }
+            Cov::Srif(f) => ("srif_min_abs_diag_r", triangular(f.r.as_ref())),
         };
         diag.track_min(name, t_ns, if finite { min } else { f64::NAN });
         if eig {

@@ -875,13 +875,7 @@ impl<S: SqrtScalar> Filter<S> {
                     let pass = self.chi2_ok(h, r, dof);
                     cl.lap(&mut self.diag, "chi2");
                     if pass {
-                        Work::push_rows(
-                            &mut w.h,
-                            &mut w.hr,
-                            &mut w.m,
-                            w.hx.as_ref().submatrix(3, 0, m - 3, n0),
-                            w.r.as_ref().subrows(3, m - 3),
-                        );
+                        Work::push_rows(&mut w.h, &mut w.hr, &mut w.m, h, r);
                         used += 1;
                     } else {
                         rejected += 1;

@@ -36,9 +36,9 @@ pub fn cost_change_hessian<S: SqrtScalar>(
     e
 }
 
-/// Smallest eigenvalue of a symmetric matrix (lower triangle read), in f64; NaN if the
-/// eigen solver fails or the matrix is empty.
-pub fn min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
+/// Eigenvalues, ascending, of a symmetric matrix (lower triangle read) copied to f64; `None`
+/// if the eigen solver fails.
+fn symmetric_eigenvalues<S: SqrtScalar>(h: MatRef<'_, S>) -> Option<Vec<f64>> {
     let n = h.nrows();
     let a = Mat::<f64>::from_fn(n, n, |r, c| {
         if r >= c {
@@ -47,35 +47,32 @@ pub fn min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
             h[(c, r)].f64()
         }
     });
-    match a.self_adjoint_eigenvalues(Side::Lower) {
-        Ok(v) => v.first().copied().unwrap_or(f64::NAN),
-        Err(_) => f64::NAN,
-    }
+    a.self_adjoint_eigenvalues(Side::Lower).ok()
+}
+
+/// `min / max` of `v`; NaN when `v` is empty or its largest value is not positive.
+fn min_over_max(v: &[f64]) -> f64 {
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    if hi > 0.0 { lo / hi } else { f64::NAN }
+}
+
+/// Smallest eigenvalue of a symmetric matrix (lower triangle read), in f64; NaN if the
+/// eigen solver fails or the matrix is empty.
+pub fn min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
+    symmetric_eigenvalues(h)
+        .and_then(|v| v.first().copied())
+        .unwrap_or(f64::NAN)
 }
 
 /// `λ_min / λ_max` of a symmetric matrix (lower triangle read), in f64: negative when it is
 /// indefinite, about ±1e-15 when singular (the eigen solver's own error), NaN when the solver
 /// fails, the matrix is empty or zero.
 pub fn relative_min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
-    let n = h.nrows();
-    let a = Mat::<f64>::from_fn(n, n, |r, c| {
-        if r >= c {
-            h[(r, c)].f64()
-        } else {
-            h[(c, r)].f64()
-        }
-    });
-    match a.self_adjoint_eigenvalues(Side::Lower) {
-        Ok(v) if !v.is_empty() => {
-            let (lo, hi) = v
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                    (a.min(x), b.max(x))
-                });
-            if hi > 0.0 { lo / hi } else { f64::NAN }
-        }
-        _ => f64::NAN,
-    }
+    symmetric_eigenvalues(h).map_or(f64::NAN, |v| min_over_max(&v))
 }
 
 /// `(σ_min / σ_max)²` of a square-root factor `J` over its `min(rows, cols)` singular values:
@@ -84,21 +81,8 @@ pub fn relative_min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
 /// `J` lost rank; NaN when the SVD fails or `J` is empty or zero.
 pub fn relative_min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
     let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
-    match j64.singular_values() {
-        Ok(v) if !v.is_empty() => {
-            let (lo, hi) = v
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                    (a.min(x), b.max(x))
-                });
-            if hi > 0.0 {
-                (lo / hi).powi(2)
-            } else {
-                f64::NAN
-            }
-        }
-        _ => f64::NAN,
-    }
+    j64.singular_values()
+        .map_or(f64::NAN, |v| min_over_max(&v).powi(2))
 }
 
 /// Smallest eigenvalue of `JᵀJ` with the product formed in f64.
