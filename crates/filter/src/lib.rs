@@ -97,6 +97,8 @@ struct Work<S: SqrtScalar> {
     slam_ids: HashMap<u64, usize>,
     seen: HashSet<u64>,
     slam_obs: Vec<(usize, Obs)>,
+    /// One SLAM feature's observations of this frame.
+    slam_group: Vec<Obs>,
     lost: Vec<(usize, u64)>,
     marg: Vec<(usize, u64)>,
     maxtrack: Vec<(usize, u64)>,
@@ -132,6 +134,7 @@ impl<S: SqrtScalar> Default for Work<S> {
             slam_ids: HashMap::new(),
             seen: HashSet::new(),
             slam_obs: Vec::new(),
+            slam_group: Vec::new(),
             lost: Vec::new(),
             marg: Vec::new(),
             maxtrack: Vec::new(),
@@ -895,17 +898,25 @@ impl<S: SqrtScalar> Filter<S> {
         }
         clock.lap(&mut self.diag, "msckf");
 
-        // SLAM re-observations
+        // SLAM re-observations: one χ² test per feature over its observations in every camera
+        // (2N dof, as OpenVINS), a failure counted once per frame
         w.slam_seen.clear();
         w.slam_seen.resize(self.slam.len(), false);
-        let mut rej_slam = 0;
-        for k in 0..w.slam_obs.len() {
-            let (j, ob) = w.slam_obs[k];
+        w.slam_obs.sort_unstable_by_key(|&(j, o)| (j, o.cam));
+        let (mut rej_slam, mut slam_tests, mut slam_tested_obs) = (0, 0, 0);
+        let mut k0 = 0;
+        while k0 < w.slam_obs.len() {
+            let j = w.slam_obs[k0].0;
+            let k1 = k0 + w.slam_obs[k0..].iter().take_while(|(i, _)| *i == j).count();
+            w.slam_group.clear();
+            w.slam_group
+                .extend(w.slam_obs[k0..k1].iter().map(|&(_, ob)| ob));
+            k0 = k1;
             w.slam_seen[j] = true;
             let f = self.slam[j];
             if self
                 .feature_rows(
-                    std::slice::from_ref(&ob),
+                    &w.slam_group,
                     &f.p_w,
                     &f.p_fej,
                     n0,
@@ -919,12 +930,14 @@ impl<S: SqrtScalar> Filter<S> {
                 continue;
             }
             let c = self.slam_start() + 3 * j;
-            for row in 0..2 {
+            for row in 0..w.hx.nrows() {
                 for b in 0..3 {
                     w.hx[(row, c + b)] = w.hf[(row, b)];
                 }
             }
-            if self.chi2_ok(w.hx.as_ref(), w.r.as_ref(), 2) {
+            slam_tests += 1;
+            slam_tested_obs += w.slam_group.len() as u64;
+            if self.chi2_ok(w.hx.as_ref(), w.r.as_ref(), w.hx.nrows()) {
                 Work::push_rows(&mut w.h, &mut w.hr, &mut w.m, w.hx.as_ref(), w.r.as_ref());
             } else {
                 self.slam[j].fails += 1;
@@ -932,6 +945,9 @@ impl<S: SqrtScalar> Filter<S> {
             }
         }
         self.diag.count("chi2_rejected_slam", rej_slam);
+        self.diag.count("slam_chi2_tests", slam_tests);
+        self.diag
+            .count("slam_chi2_tested_observations", slam_tested_obs);
         self.diag.count("chi2_rejections", rej_slam);
         clock.lap(&mut self.diag, "slam_update");
 
@@ -956,31 +972,7 @@ impl<S: SqrtScalar> Filter<S> {
         clock.lap(&mut self.diag, "slam_init");
 
         // one batched update (eq. 29)
-        let n = self.cov.dim();
-        let m = w.m;
-        if m > 0 {
-            let h = w.h.as_ref().submatrix(0, 0, m, n);
-            let r = w.hr.as_ref().subrows(0, m);
-            match self.cov.update_into(h, r, &mut w.dx) {
-                Ok(cond) => {
-                    self.apply(&w.dx);
-                    if self.cfg.record_cond && cond.is_finite() {
-                        // SRF: cond(F) of the update (seed 000 Fig. 4, red); SRIF: cond(R) (black)
-                        let key = if self.cfg.update == UpdateKind::Srif {
-                            "cond_r"
-                        } else {
-                            "cond_f"
-                        };
-                        self.diag.push_series(key, t_imu, cond);
-                    }
-                    self.diag.count("update_rows", m as u64);
-                }
-                Err(e) => {
-                    self.diag.count("update_failed", 1);
-                    self.diag.push_event(format!("{t_imu}: update failed: {e}"));
-                }
-            }
-        }
+        self.batch_update(w, t_imu);
         clock.lap(&mut self.diag, "update");
 
         // marginalization: the oldest clone, lost SLAM features
@@ -1022,6 +1014,38 @@ impl<S: SqrtScalar> Filter<S> {
         }
         clock.lap(&mut self.diag, "marginalization");
         debug_assert_eq!(self.cov.dim(), self.slam_start() + 3 * self.slam.len());
+    }
+
+    /// The update with the stacked rows of `w` (eq. 29), applied to the state; the rows are
+    /// cleared for the next one.
+    fn batch_update(&mut self, w: &mut Work<S>, t_imu: i64) {
+        let n = self.cov.dim();
+        let m = w.m;
+        if m > 0 {
+            let h = w.h.as_ref().submatrix(0, 0, m, n);
+            let r = w.hr.as_ref().subrows(0, m);
+            match self.cov.update_into(h, r, &mut w.dx) {
+                Ok(cond) => {
+                    self.apply(&w.dx);
+                    if self.cfg.record_cond && cond.is_finite() {
+                        // SRF: cond(F) of the update (seed 000 Fig. 4, red); SRIF: cond(R) (black)
+                        let key = if self.cfg.update == UpdateKind::Srif {
+                            "cond_r"
+                        } else {
+                            "cond_f"
+                        };
+                        self.diag.push_series(key, t_imu, cond);
+                    }
+                    self.diag.count("update_rows", m as u64);
+                }
+                Err(e) => {
+                    self.diag.count("update_failed", 1);
+                    self.diag.push_event(format!("{t_imu}: update failed: {e}"));
+                }
+            }
+        }
+        let width = self.n_max.max(self.cov.dim());
+        w.clear_rows(width);
     }
 
     /// SLAM delayed initialization of track `id` (eqs. 24–27): triangulation, the χ² gate on

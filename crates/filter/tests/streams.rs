@@ -6,10 +6,14 @@ mod common;
 use filter::{FilterConfig, UpdateKind};
 
 fn simulated_stream(secs: f64) -> tempfile::TempDir {
+    simulated(secs, true)
+}
+
+fn simulated(secs: f64, mono: bool) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = sim::SimConfig::new(sim::OutputFormat::Stream);
     cfg.duration_s = Some(secs);
-    cfg.mono = true;
+    cfg.mono = mono;
     sim::simulate(&cfg, dir.path(), &|_, _| {}).unwrap();
     dir
 }
@@ -73,4 +77,31 @@ fn udel_gore_mono_first_60_s() {
     let g = common::run_stream::<f32>(&root, FilterConfig::default(), Some(60.0), None);
     report("udel_gore_mono 60 s f32", &g);
     assert!(g.rmse_deg < 0.3 && g.rmse_m < 0.1, "{g:?}");
+}
+
+/// A SLAM feature's re-observations in both cameras are gated together, as OpenVINS does: one
+/// χ² test of 2N dof per feature and frame (not one per camera, which rejects a feature about
+/// twice as often and drops it after two failures), and with the true pixel noise the 95 %
+/// gate rejects about 5 % of them.
+#[test]
+fn slam_reobservations_are_gated_per_feature_at_the_95_percent_quantile() {
+    let dir = simulated(20.0, false);
+    let f = common::run_stream::<f64>(dir.path(), FilterConfig::default(), None, None);
+    let c = |k: &str| {
+        f.counters
+            .iter()
+            .find(|(n, _)| n == k)
+            .map_or(0, |(_, v)| *v) as f64
+    };
+    let (tests, obs, rejected) = (
+        c("slam_chi2_tests"),
+        c("slam_chi2_tested_observations"),
+        c("chi2_rejected_slam"),
+    );
+    eprintln!("SLAM χ²: {tests} tests of {obs} observations, {rejected} rejected");
+    assert!(tests > 1000.0, "{:?}", f.counters);
+    // stereo: most features are seen by both cameras, each test covers ~2 observations
+    assert!(obs > 1.7 * tests, "{tests} tests for {obs} observations");
+    let rate = rejected / tests;
+    assert!((0.02..0.09).contains(&rate), "rejection rate {rate}");
 }
