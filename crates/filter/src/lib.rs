@@ -80,6 +80,18 @@ struct Obs {
     uv: Vector2<f64>,
 }
 
+/// The most observations of one camera in `obs` (one per clone time and camera): the number
+/// of clones the track spans as OpenVINS counts it.
+fn clones_seen(obs: &[Obs], n_cams: usize) -> usize {
+    if n_cams == 1 {
+        return obs.len();
+    }
+    (0..n_cams)
+        .map(|c| obs.iter().filter(|o| o.cam == c).count())
+        .max()
+        .unwrap_or(0)
+}
+
 /// A SLAM feature in the state (global 3-D point).
 #[derive(Clone, Copy, Debug)]
 struct SlamFeature<S: Scalar> {
@@ -789,6 +801,7 @@ impl<S: SqrtScalar> Filter<S> {
             .extend(self.slam.iter().enumerate().map(|(j, f)| (f.id, j)));
         w.seen.clear();
         w.slam_obs.clear();
+        let track_cap = self.cams.len() * (self.cfg.max_clones + 1);
         for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
             for o in obs {
                 let ob = Obs {
@@ -802,7 +815,12 @@ impl<S: SqrtScalar> Filter<S> {
                 } else {
                     self.tracks
                         .entry(o.id)
-                        .or_insert_with(|| w.pool.pop().unwrap_or_default())
+                        .or_insert_with(|| {
+                            // a track holds at most one observation per clone and camera
+                            w.pool
+                                .pop()
+                                .unwrap_or_else(|| Vec::with_capacity(track_cap))
+                        })
                         .push(ob);
                 }
             }
@@ -815,7 +833,9 @@ impl<S: SqrtScalar> Filter<S> {
         w.marg.clear();
         w.maxtrack.clear();
         for (&id, obs) in &self.tracks {
-            let n_clones = obs.len();
+            // clone times seen by its best camera: a stereo track has two observations per
+            // clone, and is a max track (OpenVINS) once one camera saw more than max_clones
+            let n_clones = clones_seen(obs, self.cams.len());
             if !w.seen.contains(&id) {
                 w.lost.push((n_clones, id));
             } else if n_clones > self.cfg.max_clones {

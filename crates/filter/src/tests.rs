@@ -371,3 +371,23 @@ fn srif_without_td_coupling_differs() {
     .unwrap();
     assert!(rel(&a.covariance(), &b.covariance()) > 1e-3);
 }
+
+/// A track's length in clones counts one camera's observations: a stereo track seen by both
+/// cameras at 6 clones spans 6 clones (not 12), and a max track needs more than `max_clones`
+/// in one camera (OpenVINS).
+#[test]
+fn a_stereo_track_spans_as_many_clones_as_its_best_camera_saw() {
+    use crate::{Obs, clones_seen};
+    let ob = |t: i64, cam: usize| Obs {
+        t_ns: t,
+        cam,
+        uv: nalgebra::Vector2::new(1.0, 2.0),
+    };
+    let both: Vec<Obs> = (0..6).flat_map(|t| [ob(t, 0), ob(t, 1)]).collect();
+    assert_eq!(clones_seen(&both, 2), 6);
+    let mut right_longer = both.clone();
+    right_longer.extend((6..9).map(|t| ob(t, 1)));
+    assert_eq!(clones_seen(&right_longer, 2), 9);
+    assert_eq!(clones_seen(&both[..5], 1), 5);
+    assert_eq!(clones_seen(&[], 2), 0);
+}
