@@ -49,7 +49,8 @@ pub struct FilterConfig {
     pub sigma_px: f64,
     /// χ² gate multiplier on the 95 % quantile (`chi2_multipler`).
     pub chi2_multiplier: f64,
-    /// Fewest observations of an MSCKF feature (OpenVINS: 2 clone times).
+    /// Fewest observations of an MSCKF feature over all cameras (OpenVINS: 2; a stereo pair
+    /// at one clone will do).
     pub min_track_len: usize,
     /// Estimate the camera–IMU time offset.
     pub calib_time_offset: bool,

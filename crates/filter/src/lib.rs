@@ -867,7 +867,8 @@ impl<S: SqrtScalar> Filter<S> {
                 .chain(w.marg.iter())
                 .chain(w.maxtrack.iter())
                 .copied()
-                .filter(|(n, _)| *n >= min_len),
+                // enough observations over all cameras (OpenVINS: 2, a stereo pair will do)
+                .filter(|(_, id)| self.tracks.get(id).is_some_and(|o| o.len() >= min_len)),
         );
         w.msckf.sort_unstable_by(|a, b| b.cmp(a));
         w.msckf.truncate(self.cfg.max_msckf_in_update);
