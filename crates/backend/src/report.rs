@@ -82,8 +82,8 @@ pub struct Timing {
 pub struct Resources {
     /// One sample per minute of sequence time after the first frame, and one at the end.
     pub per_minute: Vec<ResourceSample>,
-    /// Peak resident set size of the process when the report was built, MiB (`VmHWM`; absent
-    /// off Linux).
+    /// Peak resident set size of the process when the report was built, MiB (`VmHWM`, and at
+    /// least every sample's RSS; absent off Linux).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub peak_rss_mb: Option<f64>,
     /// Largest RSS of the later samples over the RSS after the first minute (absent for runs
@@ -106,7 +106,10 @@ impl Resources {
             .reduce(f64::max);
         Self {
             per_minute: per_minute.to_vec(),
-            peak_rss_mb: crate::resources::peak_rss_mb(),
+            // VmHWM follows the kernel's lazily synced counters and can read a little below an
+            // earlier VmRSS sample: the peak is at least every sample
+            peak_rss_mb: crate::resources::peak_rss_mb()
+                .map(|p| per_minute.iter().filter_map(|s| s.rss_mb).fold(p, f64::max)),
             rss_growth_after_first_minute: match (first, later) {
                 (Some(a), Some(b)) if a > 0.0 => Some(b / a),
                 _ => None,

@@ -1572,32 +1572,28 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let mut rnd: Vec<f64> = (0..n).map(|_| self.next_random()).collect();
         let nr = rnd.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
         rnd.iter_mut().for_each(|v| *v /= nr);
-        let (de, min_eig) = match &prior.form {
+        // the smallest eigenvalue of H_m and the numerical health of the prior, λ_min / λ_max
+        // of H_m over the run: the square-root form from one SVD of J (on J's row space, which
+        // cannot go negative), the Hessian form from H's eigenvalues (negative when f32
+        // rounding made it indefinite)
+        let (de, min_eig, rel) = match &prior.form {
             PriorForm::Sqrt { j, r } => {
                 let f = |d: &[f64]| sqrt::gauge::cost_change_sqrt(j.as_ref(), r, d);
                 let de: Vec<f64> = dirs.iter().map(|d| f(d)).collect();
-                ((de, f(&rnd)), sqrt::gauge::min_eigenvalue_jtj(j.as_ref()))
+                let (min, rel) = sqrt::gauge::jtj_min_and_relative_eigenvalue(j.as_ref());
+                ((de, f(&rnd)), min, rel)
             }
             PriorForm::Hessian { h, b } => {
                 let f = |d: &[f64]| sqrt::gauge::cost_change_hessian(h.as_ref(), b.as_ref(), d);
                 let de: Vec<f64> = dirs.iter().map(|d| f(d)).collect();
-                ((de, f(&rnd)), sqrt::gauge::min_eigenvalue(h.as_ref()))
-            }
-        };
-        let ((d, random), min_eig) = (de, min_eig);
-        // numerical health of the prior: λ_min / λ_max of H_m over the run (the square-root
-        // form from the singular values of J, on J's row space, which cannot go negative; the
-        // Hessian form from H's eigenvalues, negative when f32 rounding made it indefinite)
-        let rel = match &prior.form {
-            PriorForm::Sqrt { j, .. } => sqrt::gauge::relative_min_eigenvalue_jtj(j.as_ref()),
-            PriorForm::Hessian { h, .. } => {
-                let v = sqrt::gauge::relative_min_eigenvalue(h.as_ref());
-                if v < PRIOR_INDEFINITE_REL {
+                let (min, rel) = sqrt::gauge::min_and_relative_eigenvalue(h.as_ref());
+                if rel < PRIOR_INDEFINITE_REL {
                     self.diag.count("prior_indefinite", 1);
                 }
-                v
+                ((de, f(&rnd)), min, rel)
             }
         };
+        let (d, random) = de;
         self.diag.track_min("prior_rel_min_eig", t_ns, rel);
         self.diag.push_gauge(GaugeEntry {
             t_ns,

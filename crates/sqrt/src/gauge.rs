@@ -85,9 +85,87 @@ pub fn relative_min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
         .map_or(f64::NAN, |v| min_over_max(&v).powi(2))
 }
 
+/// [`min_eigenvalue`] and [`relative_min_eigenvalue`] from one eigendecomposition.
+pub fn min_and_relative_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> (f64, f64) {
+    match symmetric_eigenvalues(h) {
+        Some(v) if !v.is_empty() => (v[0], min_over_max(&v)),
+        _ => (f64::NAN, f64::NAN),
+    }
+}
+
+/// Both figures of a square-root prior from one SVD of `J` (in f64): the smallest eigenvalue
+/// of `JᵀJ`, `σ_min²` (0 when `J` has fewer rows than columns: `JᵀJ` is singular), and
+/// [`relative_min_eigenvalue_jtj`]. More accurate than [`min_eigenvalue_jtj`], whose product
+/// squares the rounding error, and half the work of calling both. NaNs when the SVD fails.
+pub fn jtj_min_and_relative_eigenvalue<S: SqrtScalar>(j: MatRef<'_, S>) -> (f64, f64) {
+    let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
+    match j64.singular_values() {
+        Ok(v) if !v.is_empty() => {
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let min = if j.nrows() >= j.ncols() { lo * lo } else { 0.0 };
+            (min, min_over_max(&v).powi(2))
+        }
+        _ => (f64::NAN, f64::NAN),
+    }
+}
+
 /// Smallest eigenvalue of `JᵀJ` with the product formed in f64.
 pub fn min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
     let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
     let h = j64.transpose() * &j64;
     min_eigenvalue(h.as_ref())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic `m × n` matrix with entries in [−1, 1).
+    fn pseudo_random<S: SqrtScalar>(m: usize, n: usize, seed: u64) -> Mat<S> {
+        let mut s = seed;
+        Mat::from_fn(m, n, |_, _| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            S::c(((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0)
+        })
+    }
+
+    fn check<S: SqrtScalar>(tol: f64) {
+        // tall: full column rank, σ_min² is λ_min of JᵀJ
+        let j = pseudo_random::<S>(40, 30, 7);
+        let (min, rel) = jtj_min_and_relative_eigenvalue(j.as_ref());
+        let (min_ref, rel_ref) = (
+            min_eigenvalue_jtj(j.as_ref()),
+            relative_min_eigenvalue_jtj(j.as_ref()),
+        );
+        assert!(
+            min > 0.0 && (min - min_ref).abs() <= tol * min_ref,
+            "{min} {min_ref}"
+        );
+        assert!((rel - rel_ref).abs() <= 1e-12 * rel_ref, "{rel} {rel_ref}");
+        // wide: JᵀJ is singular, its smallest eigenvalue 0 (the product's is rounding noise)
+        let w = pseudo_random::<S>(20, 30, 9);
+        let (min, rel) = jtj_min_and_relative_eigenvalue(w.as_ref());
+        let lmax = w.singular_values().unwrap()[0].f64().powi(2);
+        assert_eq!(min, 0.0);
+        assert!(min_eigenvalue_jtj(w.as_ref()).abs() < 1e-12 * lmax);
+        assert!(rel > 0.0 && rel < 1.0);
+        // the Hessian form: one decomposition gives both
+        let h = j.transpose() * &j;
+        let (min, rel) = min_and_relative_eigenvalue(h.as_ref());
+        assert_eq!(min, min_eigenvalue(h.as_ref()));
+        assert_eq!(rel, relative_min_eigenvalue(h.as_ref()));
+    }
+
+    #[test]
+    fn one_decomposition_gives_both_prior_figures_f64() {
+        check::<f64>(1e-9);
+    }
+
+    #[test]
+    fn one_decomposition_gives_both_prior_figures_f32() {
+        // J's entries are f32, both routes work in f64: they agree as f64 would
+        check::<f32>(1e-9);
+    }
 }
