@@ -68,6 +68,9 @@ pub fn run_stream<S: SqrtScalar>(
     let gt = load_gt(root);
     let mut f = Filter::<S>::new(cfg, &rig, Some(gt.clone())).expect("filter");
     let mut pending: Option<FeatureFrame> = None;
+    // a frame is handed over once the IMU passed its IMU-clock time (camera time plus the
+    // starting time offset, as the pipeline does) by 5 ms
+    let lead = rig.time_offset_ns.max(0) + 5_000_000;
     let mut times = Vec::new();
     let mut est = Vec::new();
     let mut t0: Option<i64> = None;
@@ -83,7 +86,7 @@ pub fn run_stream<S: SqrtScalar>(
         match m {
             Measurement::Imu(s) => {
                 f.add_imu(&s).expect("imu");
-                if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + 5_000_000) {
+                if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + lead) {
                     handle(&mut f, &fr, &mut times, &mut est);
                 }
             }
