@@ -1037,8 +1037,8 @@ impl<S: SqrtScalar> Filter<S> {
         debug_assert_eq!(self.cov.dim(), self.slam_start() + 3 * self.slam.len());
     }
 
-    /// The update with the stacked rows of `w` (eq. 29), applied to the state; the rows are
-    /// cleared for the next one.
+    /// The update with the stacked rows of `w` (eq. 29), applied to the state (the next frame
+    /// clears the rows).
     fn batch_update(&mut self, w: &mut Work<S>, t_imu: i64) {
         let n = self.cov.dim();
         let m = w.m;
@@ -1065,8 +1065,6 @@ impl<S: SqrtScalar> Filter<S> {
                 }
             }
         }
-        let width = self.n_max.max(self.cov.dim());
-        w.clear_rows(width);
     }
 
     /// SLAM delayed initialization of track `id` (eqs. 24–27): triangulation, the χ² gate on

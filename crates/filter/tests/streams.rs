@@ -5,10 +5,6 @@ mod common;
 
 use filter::{FilterConfig, UpdateKind};
 
-fn simulated_stream(secs: f64) -> tempfile::TempDir {
-    simulated(secs, true)
-}
-
 fn simulated(secs: f64, mono: bool) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = sim::SimConfig::new(sim::OutputFormat::Stream);
@@ -27,7 +23,7 @@ fn report(name: &str, f: &common::RunFigures) {
 
 #[test]
 fn simulated_stream_meets_rmse_gate() {
-    let dir = simulated_stream(20.0);
+    let dir = simulated(20.0, true);
     let mut ekf64 = None;
     for kind in [
         UpdateKind::Pqr,

@@ -1576,7 +1576,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         // of H_m over the run: the square-root form from one SVD of J (on J's row space, which
         // cannot go negative), the Hessian form from H's eigenvalues (negative when f32
         // rounding made it indefinite)
-        let (de, min_eig, rel) = match &prior.form {
+        let ((d, random), min_eig, rel) = match &prior.form {
             PriorForm::Sqrt { j, r } => {
                 let f = |d: &[f64]| sqrt::gauge::cost_change_sqrt(j.as_ref(), r, d);
                 let de: Vec<f64> = dirs.iter().map(|d| f(d)).collect();
@@ -1593,7 +1593,6 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 ((de, f(&rnd)), min, rel)
             }
         };
-        let (d, random) = de;
         self.diag.track_min("prior_rel_min_eig", t_ns, rel);
         self.diag.push_gauge(GaugeEntry {
             t_ns,

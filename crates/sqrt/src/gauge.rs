@@ -50,6 +50,11 @@ fn symmetric_eigenvalues<S: SqrtScalar>(h: MatRef<'_, S>) -> Option<Vec<f64>> {
     a.self_adjoint_eigenvalues(Side::Lower).ok()
 }
 
+/// `j` copied to f64.
+fn to_f64<S: SqrtScalar>(j: MatRef<'_, S>) -> Mat<f64> {
+    Mat::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64())
+}
+
 /// `min / max` of `v`; NaN when `v` is empty or its largest value is not positive.
 fn min_over_max(v: &[f64]) -> f64 {
     let (lo, hi) = v
@@ -80,7 +85,7 @@ pub fn relative_min_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> f64 {
 /// without forming `JᵀJ`, so without squaring the rounding error; in f64. Never negative, 0 when
 /// `J` lost rank; NaN when the SVD fails or `J` is empty or zero.
 pub fn relative_min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
-    let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
+    let j64 = to_f64(j);
     j64.singular_values()
         .map_or(f64::NAN, |v| min_over_max(&v).powi(2))
 }
@@ -98,7 +103,7 @@ pub fn min_and_relative_eigenvalue<S: SqrtScalar>(h: MatRef<'_, S>) -> (f64, f64
 /// [`relative_min_eigenvalue_jtj`]. More accurate than [`min_eigenvalue_jtj`], whose product
 /// squares the rounding error, and half the work of calling both. NaNs when the SVD fails.
 pub fn jtj_min_and_relative_eigenvalue<S: SqrtScalar>(j: MatRef<'_, S>) -> (f64, f64) {
-    let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
+    let j64 = to_f64(j);
     match j64.singular_values() {
         Ok(v) if !v.is_empty() => {
             let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
@@ -111,7 +116,7 @@ pub fn jtj_min_and_relative_eigenvalue<S: SqrtScalar>(j: MatRef<'_, S>) -> (f64,
 
 /// Smallest eigenvalue of `JᵀJ` with the product formed in f64.
 pub fn min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
-    let j64 = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |r, c| j[(r, c)].f64());
+    let j64 = to_f64(j);
     let h = j64.transpose() * &j64;
     min_eigenvalue(h.as_ref())
 }
@@ -120,20 +125,17 @@ pub fn min_eigenvalue_jtj<S: SqrtScalar>(j: MatRef<'_, S>) -> f64 {
 mod tests {
     use super::*;
 
-    /// A deterministic `m × n` matrix with entries in [−1, 1).
-    fn pseudo_random<S: SqrtScalar>(m: usize, n: usize, seed: u64) -> Mat<S> {
-        let mut s = seed;
-        Mat::from_fn(m, n, |_, _| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            S::c(((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0)
-        })
+    use crate::smoother_testutil::{gauss, rng};
+
+    /// A seeded `m × n` matrix of standard normal entries.
+    fn random<S: SqrtScalar>(m: usize, n: usize, seed: u64) -> Mat<S> {
+        let mut r = rng(seed);
+        Mat::from_fn(m, n, |_, _| S::c(gauss(&mut r)))
     }
 
     fn check<S: SqrtScalar>(tol: f64) {
         // tall: full column rank, σ_min² is λ_min of JᵀJ
-        let j = pseudo_random::<S>(40, 30, 7);
+        let j = random::<S>(40, 30, 7);
         let (min, rel) = jtj_min_and_relative_eigenvalue(j.as_ref());
         let (min_ref, rel_ref) = (
             min_eigenvalue_jtj(j.as_ref()),
@@ -145,7 +147,7 @@ mod tests {
         );
         assert!((rel - rel_ref).abs() <= 1e-12 * rel_ref, "{rel} {rel_ref}");
         // wide: JᵀJ is singular, its smallest eigenvalue 0 (the product's is rounding noise)
-        let w = pseudo_random::<S>(20, 30, 9);
+        let w = random::<S>(20, 30, 9);
         let (min, rel) = jtj_min_and_relative_eigenvalue(w.as_ref());
         let lmax = w.singular_values().unwrap()[0].f64().powi(2);
         assert_eq!(min, 0.0);
