@@ -82,6 +82,18 @@ pub trait Backend<S: Scalar>: Send {
     fn landmarks(&self) -> Vec<nalgebra::Vector3<f64>> {
         Vec::new()
     }
+    /// The camera–IMU clock offset (ns, `t_imu = t_cam + offset`) the back end uses now, when
+    /// it estimates one online: the pipeline hands a frame at camera time `t` over once the
+    /// IMU reached `t + offset`, so that the back end can propagate to the frame's IMU-clock
+    /// time. `None` (the default): the fixed [`PipelineOptions::time_offset_ns`].
+    ///
+    /// A fixed offset is wrong once the estimate moved past it: the filter would clone at the
+    /// last IMU sample instead of at `t + offset`, see the offset error as one to grow, and
+    /// grow it without bound (seen on a stream simulated with 8 ms: started at 0 it reached
+    /// 24 ms).
+    fn time_offset_ns(&self) -> Option<i64> {
+        None
+    }
 }
 
 /// Scalar values of a configuration, for `--print-config` and reports.

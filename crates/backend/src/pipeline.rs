@@ -66,7 +66,8 @@ pub struct PipelineOptions {
     /// Visual odometry: frames are not held for IMU coverage and IMU samples are not fed.
     pub vo: bool,
     /// Camera-IMU clock offset, ns (`t_imu = t_cam + time_offset_ns`): a frame at camera time
-    /// `t` waits for an IMU sample at or after `t + time_offset_ns`.
+    /// `t` waits for an IMU sample at or after `t + time_offset_ns`. A back end that estimates
+    /// the offset online overrides it with its estimate ([`Backend::time_offset_ns`]).
     pub time_offset_ns: i64,
     /// When set (e.g. by a Ctrl-C handler), the run stops before the next item and returns
     /// what it has, with [`PipelineOutput::interrupted`].
@@ -304,7 +305,7 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
     /// waiting inside it have no IMU and are dropped, and the back end starts over, so that it
     /// never integrates across the gap.
     fn imu_gap(&mut self, prev: i64, next: Option<i64>) {
-        let (off, gap) = (self.opts.time_offset_ns, self.opts.max_imu_gap_ns);
+        let (off, gap) = (self.time_offset_ns(), self.opts.max_imu_gap_ns);
         let before = self.pending.len();
         let what = match next {
             Some(next) => {
@@ -352,10 +353,18 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
         }
     }
 
+    /// The camera–IMU offset now: the back end's estimate, else the configured one.
+    fn time_offset_ns(&self) -> i64 {
+        self.backend
+            .time_offset_ns()
+            .unwrap_or(self.opts.time_offset_ns)
+    }
+
     /// Hands every pending frame whose IMU time is at or before `t_imu` to the back end.
     fn release(&mut self, t_imu: i64) -> Result<(), PipelineError> {
         while let Some(f) = self.pending.front() {
-            if t_imu != i64::MAX && f.t_ns.saturating_add(self.opts.time_offset_ns) > t_imu {
+            // the offset is read again for every frame: the previous one may have moved it
+            if t_imu != i64::MAX && f.t_ns.saturating_add(self.time_offset_ns()) > t_imu {
                 break;
             }
             let f = self.pending.pop_front().expect("front exists");
@@ -417,7 +426,7 @@ impl<S: Scalar, B: Backend<S> + ?Sized> Feeder<'_, S, B> {
             && !self.opts.vo
             && self.opts.max_imu_gap_ns > 0
             && self.pending.back().is_some_and(|f| {
-                f.t_ns.saturating_add(self.opts.time_offset_ns)
+                f.t_ns.saturating_add(self.time_offset_ns())
                     > last.saturating_add(self.opts.max_imu_gap_ns)
             })
         {
@@ -618,6 +627,8 @@ mod tests {
         /// Every frame from this time on is rejected, until a reset.
         bad_from: Option<i64>,
         fatal_at: Option<i64>,
+        /// The back end's own time offset estimate, if any.
+        offset: Option<i64>,
     }
 
     impl Fake {
@@ -629,6 +640,7 @@ mod tests {
                 bad_at: None,
                 bad_from: None,
                 fatal_at: None,
+                offset: None,
             }
         }
     }
@@ -670,6 +682,9 @@ mod tests {
         }
         fn diagnostics(&self) -> &Diagnostics {
             &self.diag
+        }
+        fn time_offset_ns(&self) -> Option<i64> {
+            self.offset
         }
     }
 
@@ -848,6 +863,15 @@ mod tests {
         run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap();
         assert!(
             b.log.contains(&"frame 5 (imu Some(20))".to_string()),
+            "{:?}",
+            b.log
+        );
+        // the back end's own estimate wins over the configured offset
+        let mut b = Fake::new();
+        b.offset = Some(20);
+        run_pipeline(&mut b, ok(stream()), &opts, &mut |_| {}).unwrap();
+        assert!(
+            b.log.contains(&"frame 5 (imu Some(30))".to_string()),
             "{:?}",
             b.log
         );

@@ -1034,6 +1034,9 @@ impl<S: SqrtScalar> Backend<S> for Streamed<'_, S> {
     fn landmarks(&self) -> Vec<nalgebra::Vector3<f64>> {
         self.inner.landmarks()
     }
+    fn time_offset_ns(&self) -> Option<i64> {
+        self.inner.time_offset_ns()
+    }
 }
 
 /// Writes `path` through a temporary file in the same folder, renamed into place when complete

@@ -441,6 +441,9 @@ impl<S: Scalar> Backend<S> for Recorded<'_, S> {
     fn landmarks(&self) -> Vec<nalgebra::Vector3<f64>> {
         self.inner.landmarks()
     }
+    fn time_offset_ns(&self) -> Option<i64> {
+        self.inner.time_offset_ns()
+    }
 }
 
 #[cfg(test)]

@@ -508,6 +508,12 @@ impl<S: SqrtScalar> Cov<S> {
         }
     }
 
+    /// The variance `P[j, j]` of state `j` (f64; allocates only in the SRIF).
+    pub fn variance(&self, j: usize) -> f64 {
+        self.entry(j, j, j + 1)
+            .unwrap_or_else(|| self.marginal(j, 1)[0][0])
+    }
+
     /// Marginal covariance of the states `c0..c0 + k` (f64).
     pub fn marginal(&self, c0: usize, k: usize) -> Vec<Vec<f64>> {
         let mut out = vec![vec![0.0; k]; k];

@@ -61,6 +61,9 @@ struct CamState<S: Scalar> {
     /// Series names of its calibration estimate: `t_i_c.{x,y,z}_m`, `r_i_c.{x,y,z}_rad`,
     /// `intr{k}` (made once: the per-frame path does not format strings).
     keys: Vec<String>,
+    /// Series names of the extrinsics' standard deviations: `t_i_c.sigma_m` and
+    /// `r_i_c.sigma_rad` (root of the trace of the 3×3 marginal covariance).
+    sigma_keys: [String; 2],
 }
 
 /// A stochastic clone: the IMU pose at a frame's IMU time.
@@ -336,6 +339,10 @@ impl<S: SqrtScalar> Filter<S> {
                 extr_col,
                 intr_col,
                 keys,
+                sigma_keys: [
+                    format!("calib.cam{i}.t_i_c.sigma_m"),
+                    format!("calib.cam{i}.r_i_c.sigma_rad"),
+                ],
             });
         }
         let clone_start = sig.len();
@@ -754,17 +761,24 @@ impl<S: SqrtScalar> Filter<S> {
     }
 
     fn record_calibration(&mut self, t_ns: i64) {
-        if self.td_col.is_some() {
+        if let Some(col) = self.td_col {
             let v = self.td.f64() * 1e3;
             self.diag.push_series("calib.time_offset_ms", t_ns, v);
+            let sd = self.cov.variance(col).sqrt() * 1e3;
+            self.diag
+                .push_series("calib.time_offset_sigma_ms", t_ns, sd);
         }
         for c in &self.cams {
             let (t, r) = (c.t_i_c.t.map(|v| v.f64()), c.t_i_c.r.cast::<f64>().log());
-            if c.extr_col.is_some() {
+            if let Some(e) = c.extr_col {
                 for a in 0..3 {
                     self.diag.push_series(&c.keys[a], t_ns, t[a]);
                     self.diag.push_series(&c.keys[3 + a], t_ns, r[a]);
                 }
+                let var = |k: usize| (k..k + 3).map(|j| self.cov.variance(j)).sum::<f64>();
+                let (st, sr) = (var(e).sqrt(), var(e + 3).sqrt());
+                self.diag.push_series(&c.sigma_keys[0], t_ns, st);
+                self.diag.push_series(&c.sigma_keys[1], t_ns, sr);
             }
             if c.intr_col.is_some() {
                 let p = c.cam.params_array();
@@ -1169,6 +1183,12 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
             return Ok(None);
         };
         let t_imu = (frame.t_ns + self.td_ns()).min(last_imu);
+        if frame.t_ns + self.td_ns() > last_imu {
+            // the IMU does not reach the frame's IMU-clock time yet (the pipeline waits for
+            // it, see `Backend::time_offset_ns`; only the end of a stream gets here): the clone
+            // is taken at the last sample, off by the difference
+            self.diag.count("frames_imu_clamped", 1);
+        }
         if !self.initialized {
             if self.imu_buf.first().is_none_or(|s| s.t_ns > t_imu) {
                 return Ok(None);
@@ -1251,6 +1271,10 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
     /// The SLAM features in the state (MSCKF features have no position in it).
     fn landmarks(&self) -> Vec<Vector3<f64>> {
         self.slam.iter().map(|f| f.p_w.map(|v| v.f64())).collect()
+    }
+    /// The estimated time offset (the starting one when it is not estimated).
+    fn time_offset_ns(&self) -> Option<i64> {
+        Some(self.td_ns())
     }
 }
 

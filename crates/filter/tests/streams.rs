@@ -101,3 +101,59 @@ fn slam_reobservations_are_gated_per_feature_at_the_95_percent_quantile() {
     let rate = rejected / tests;
     assert!((0.02..0.09).contains(&rate), "rejection rate {rate}");
 }
+
+/// The time offset is estimated through the pipeline: on a stream simulated with a camera
+/// clock 8 ms behind the IMU, a filter started from 0 ms converges to 8 ms. It did not while
+/// the pipeline handed frames over at the starting offset: once the estimate passed it, the
+/// filter cloned at the last IMU sample instead of at `t + t_d`, read the difference as more
+/// offset and grew it (24 ms after 60 s, still rising).
+#[test]
+fn time_offset_converges_through_the_pipeline() {
+    let plain = simulated(1.0, true);
+    let mut rig = datasets::Dataset::open(plain.path())
+        .unwrap()
+        .info()
+        .rig
+        .clone()
+        .unwrap();
+    rig.time_offset_ns = 8_000_000;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = sim::SimConfig::new(sim::OutputFormat::Stream);
+    cfg.duration_s = Some(20.0);
+    cfg.mono = true;
+    cfg.rig = Some(rig.clone());
+    sim::simulate(&cfg, dir.path(), &|_, _| {}).unwrap();
+    let ds = datasets::Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.info().rig.as_ref().unwrap().time_offset_ns, 8_000_000);
+    rig.time_offset_ns = 0;
+    let mut f = filter::Filter::<f64>::new(
+        FilterConfig::default(),
+        &rig,
+        Some(common::load_gt(dir.path())),
+    )
+    .unwrap();
+    let out = backend::run_pipeline(
+        &mut f,
+        ds.measurements().unwrap(),
+        &backend::PipelineOptions::default(),
+        &mut |_| {},
+    )
+    .unwrap();
+    let td_ms = f.time_offset_s() * 1e3;
+    let clamped = backend::Backend::diagnostics(&f)
+        .counters
+        .get("frames_imu_clamped")
+        .copied()
+        .unwrap_or(0);
+    eprintln!(
+        "time offset 0 → {td_ms:.3} ms (true 8), {} frames, {clamped} cloned before their time",
+        out.frames
+    );
+    assert!(out.frames > 150, "{}", out.frames);
+    assert!((td_ms - 8.0).abs() < 0.5, "time offset {td_ms} ms");
+    // only frames past the end of the IMU may be cloned early
+    assert!(
+        clamped <= 1,
+        "{clamped} frames cloned at the last IMU sample"
+    );
+}

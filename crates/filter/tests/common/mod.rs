@@ -68,9 +68,8 @@ pub fn run_stream<S: SqrtScalar>(
     let gt = load_gt(root);
     let mut f = Filter::<S>::new(cfg, &rig, Some(gt.clone())).expect("filter");
     let mut pending: Option<FeatureFrame> = None;
-    // a frame is handed over once the IMU passed its IMU-clock time (camera time plus the
-    // starting time offset, as the pipeline does) by 5 ms
-    let lead = rig.time_offset_ns.max(0) + 5_000_000;
+    // a frame is handed over once the IMU reached its IMU-clock time (camera time plus the
+    // filter's current time offset, as the pipeline does)
     let mut times = Vec::new();
     let mut est = Vec::new();
     let mut t0: Option<i64> = None;
@@ -86,7 +85,8 @@ pub fn run_stream<S: SqrtScalar>(
         match m {
             Measurement::Imu(s) => {
                 f.add_imu(&s).expect("imu");
-                if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + lead) {
+                let off = f.time_offset_ns().unwrap_or(0);
+                if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + off) {
                     handle(&mut f, &fr, &mut times, &mut est);
                 }
             }
