@@ -341,7 +341,14 @@ pub fn render_depth(scene: &Scene, lut: &CameraLut, t_w_c: &SE3<f64>) -> Vec<f32
     d
 }
 
-/// Encodes an 8-bit grayscale PNG (fast deflate).
+/// Encodes an 8-bit grayscale PNG (fast deflate, the "Sub" filter on every row).
+///
+/// The row filter decides how fast a reader decodes the file. The encoder's default
+/// (adaptive: Paeth on nine rows in ten here) made the rendered images decode 1.7× slower
+/// than the real EuRoC images (1.76 against 1.06 ms in one run on this machine, the real ones
+/// from `../shared/data/euroc_V1_01_easy_micro`), so real-time factors on rendered sequences
+/// understated those on real data. "Sub" decodes as fast as the real files (1.02–1.07 ms)
+/// for a file 5 % larger; "Up" would decode faster than real data (0.61 ms).
 pub fn encode_png(
     width: usize,
     height: usize,
@@ -353,6 +360,7 @@ pub fn encode_png(
         enc.set_color(png::ColorType::Grayscale);
         enc.set_depth(png::BitDepth::Eight);
         enc.set_compression(png::Compression::Fast);
+        enc.set_filter(png::Filter::Sub);
         let mut w = enc.write_header()?;
         w.write_image_data(pixels)?;
         w.finish()?;

@@ -87,6 +87,8 @@ pub struct Engine<S: SqrtScalar, B: LandmarkLinearization<S>> {
     addjr_cols: usize,
     pool: Option<rayon::ThreadPool>,
     rng_state: u64,
+    /// Marginalizations so far (the gauge diagnostics run at every `gauge_every`-th).
+    margs: u64,
     /// Diagnostics of the run.
     pub diag: Diagnostics,
 }
@@ -247,6 +249,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             addjr_cols: 0,
             pool,
             rng_state: 0x9E37_79B9_7F4A_7C15,
+            margs: 0,
             diag: Diagnostics::default(),
         }
     }
@@ -269,6 +272,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         fresh.pool = self.pool.take();
         fresh.scratch = std::mem::take(&mut self.scratch);
         fresh.rng_state = self.rng_state;
+        fresh.margs = self.margs;
         fresh.diag = std::mem::take(&mut self.diag);
         fresh.diag.count("resets", 1);
         fresh.diag.push_event(format!("reset: {why}"));
@@ -340,7 +344,11 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         clock.lap(&mut self.diag, "outliers");
         let marginalized = self.marginalize()?;
         clock.lap(&mut self.diag, "marginalize");
-        if marginalized && self.cfg.gauge_diagnostics {
+        if marginalized {
+            self.margs += 1;
+        }
+        let every = self.cfg.gauge_every.max(1) as u64;
+        if marginalized && self.cfg.gauge_diagnostics && (self.margs - 1) % every == 0 {
             // diagnostics, in f64 whatever the run precision; timed apart from the estimator
             let prior = self.prior.take().unwrap();
             self.gauge_diagnostics(&prior, t);
