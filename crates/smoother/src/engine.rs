@@ -348,7 +348,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             self.margs += 1;
         }
         let every = self.cfg.gauge_every.max(1) as u64;
-        if marginalized && self.cfg.gauge_diagnostics && (self.margs - 1) % every == 0 {
+        if marginalized && self.cfg.gauge_diagnostics && (self.margs - 1).is_multiple_of(every) {
             // diagnostics, in f64 whatever the run precision; timed apart from the estimator
             let prior = self.prior.take().unwrap();
             self.gauge_diagnostics(&prior, t);
