@@ -91,6 +91,10 @@ pub struct FilterConfig {
     pub fej: bool,
     /// Record cond(F) per update in the diagnostics (an SVD-free diagonal estimate).
     pub record_cond: bool,
+    /// Measurement compression of the MSCKF rows (a QR over the calibration and clone columns
+    /// they touch) before the batched update, when its flop count says it pays
+    /// (`compress` module); the update is the same in exact arithmetic.
+    pub compress_msckf: bool,
     /// Take the covariance's smallest eigenvalue every this many frames for the report's
     /// health record (0: never; an O(n³) decomposition that allocates).
     pub health_eig_every: u64,
@@ -127,6 +131,7 @@ impl Default for FilterConfig {
             max_depth_m: 60.0,
             fej: true,
             record_cond: true,
+            compress_msckf: true,
             health_eig_every: crate::cov::HEALTH_EIG_EVERY,
         }
     }

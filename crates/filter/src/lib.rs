@@ -21,6 +21,7 @@
 //! features and of the oldest clone (eq. 19).
 
 mod chi2;
+mod compress;
 mod config;
 mod cov;
 #[cfg(test)]
@@ -137,6 +138,9 @@ struct Work<S: SqrtScalar> {
     h: Mat<S>,
     hr: Col<S>,
     m: usize,
+    /// `[H | r]` of the MSCKF rows' compression and its QR workspace (`compress`).
+    cq: Mat<S>,
+    cq_buf: cov::GrowBuf,
     dx: Col<S>,
     phi: Mat<S>,
     w: Mat<S>,
@@ -170,6 +174,8 @@ impl<S: SqrtScalar> Default for Work<S> {
             h: Mat::new(),
             hr: Col::zeros(0),
             m: 0,
+            cq: Mat::new(),
+            cq_buf: cov::GrowBuf::default(),
             dx: Col::zeros(0),
             // empty: `Default` is what `mem::take` leaves behind each frame (no allocation);
             // the filter sizes these once
@@ -365,6 +371,15 @@ impl<S: SqrtScalar> Filter<S> {
         work.hr.reserve(m_max);
         work.hx.reserve(track_rows, n_max);
         work.hx2.reserve(track_rows, n_max);
+        // the MSCKF rows' compression: at most every MSCKF row, over the states before SLAM
+        let msckf_rows = cfg.max_msckf_in_update * track_rows;
+        work.cq
+            .reserve(msckf_rows, clone_start + 6 * (cfg.max_clones + 1) + 1);
+        let _ = work.cq_buf.stack(sqrt::filter::staircase_qr_scratch::<S>(
+            msckf_rows,
+            clone_start + 6 * (cfg.max_clones + 1) + 1,
+            faer::Par::Seq,
+        ));
         // dynamic initialization unprojects with the same cameras (in f64)
         let mut init = init;
         init.set_rig(InitRig {
@@ -925,6 +940,16 @@ impl<S: SqrtScalar> Filter<S> {
         self.diag.count("chi2_rejected_msckf", rejected);
         self.diag.count("chi2_rejections", rejected);
         self.diag.count("msckf_features", used);
+        // measurement compression: the MSCKF rows touch only the states before the SLAM features
+        let c = self.slam_start();
+        if self.cfg.compress_msckf && compress::pays(w.m, c, n0) {
+            let m = w.m;
+            let p = compress::compress_rows(&mut w.h, &mut w.hr, m, c, &mut w.cq, &mut w.cq_buf);
+            w.h.truncate(p, w.h.ncols());
+            w.hr.truncate(p);
+            w.m = p;
+            self.diag.count("msckf_rows_compressed", (m - p) as u64);
+        }
         // the lost tracks leave the database
         for k in 0..w.lost.len() {
             if let Some(v) = self.tracks.remove(&w.lost[k].1) {
