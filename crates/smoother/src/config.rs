@@ -81,10 +81,10 @@ pub struct SmootherConfig {
     pub threads: usize,
     /// Compute the gauge-freedom diagnostics (seed 001 §5.2) of the marginalization prior.
     pub gauge_diagnostics: bool,
-    /// ... at every `gauge_every`-th marginalization, the first included (1: every one). They
-    /// take an SVD of the prior, 0.34 ms of a 6 ms frame on the rendered EuRoC-like
-    /// sequences at every one; every 5th keeps the series for plots and the extremes for the
-    /// report at a fifth of the cost.
+    /// The gauge diagnostics run at every `gauge_every`-th marginalization, the first included
+    /// (0 and 1: every one). They take an SVD of the prior, 0.34 ms of a 6 ms frame on the
+    /// rendered EuRoC-like sequences when run at every one; every 5th keeps the series for
+    /// plots and the extremes for the report at a fifth of the cost.
     pub gauge_every: usize,
 }
 
