@@ -2,7 +2,7 @@
 //! allocator over `add_imu` and `add_frame` of a simulated stereo stream (seed 000 Table II
 //! settings), after the first 20 s (the track pool, hash tables and workspaces have grown by then). The one allocation `add_frame` keeps is the boxed pose
 //! covariance of the estimate it returns. Run MSCKF-only and with SLAM features (their
-//! initialization into `U` on most frames).
+//! initialization into `U` on most frames, and the MSCKF rows' compression on some).
 //! (A test binary of its own: the counting allocator is global.)
 
 use backend::{Backend, GroundTruth};
@@ -52,7 +52,9 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 
 /// Allocations per frame (IMU samples since the previous frame included) after `warm_s`, and
 /// the number of SLAM initializations so far at each of those frames.
-fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> Vec<(usize, usize, i64)> {
+/// Per measured frame: (allocations, SLAM initializations so far, t); and the MSCKF rows
+/// compressed while measured.
+fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> (Vec<(usize, usize, i64)>, u64) {
     let dir = tempfile::tempdir().unwrap();
     let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
     sc.duration_s = Some(40.0);
@@ -73,11 +75,22 @@ fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> Vec<(usize, usiz
     let mut t0 = None;
     let mut out = Vec::new();
     let mut imu_allocs = 0;
+    let compressed = |f: &Filter<f32>| {
+        f.diagnostics()
+            .counters
+            .get("msckf_rows_compressed")
+            .copied()
+            .unwrap_or(0)
+    };
+    let mut compressed_at_warm = None;
     for m in ds.measurements().unwrap() {
         let m = m.unwrap();
         let t = m.t_ns();
         let t0 = *t0.get_or_insert(t);
         let warm = (t - t0) as f64 * 1e-9 > warm_s;
+        if warm && compressed_at_warm.is_none() {
+            compressed_at_warm = Some(compressed(&f));
+        }
         let mut frame = |f: &mut Filter<f32>, fr: &FeatureFrame, imu_allocs: &mut usize| {
             let (e, n) = count(|| f.add_frame(fr).unwrap());
             drop(e);
@@ -104,7 +117,8 @@ fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> Vec<(usize, usiz
             Measurement::Images(_) => {}
         }
     }
-    out
+    let during = compressed(&f) - compressed_at_warm.unwrap_or(0);
+    (out, during)
 }
 
 fn check(kind: UpdateKind) {
@@ -112,8 +126,13 @@ fn check(kind: UpdateKind) {
     // marginalization on most frames): every frame after the warm-up allocates exactly the
     // estimate's box
     for max_slam in [0, 50] {
-        let v = per_frame(kind, max_slam, 20.0);
+        let (v, compressed) = per_frame(kind, max_slam, 20.0);
         assert!(v.len() > 150, "{}", v.len());
+        // with SLAM columns the MSCKF rows are compressed on some measured frames
+        assert!(
+            max_slam == 0 || compressed > 0,
+            "{kind:?}: no MSCKF rows compressed while measured"
+        );
         let bad: Vec<_> = v.iter().filter(|x| x.0 != 1).take(10).collect();
         assert!(
             bad.is_empty(),
