@@ -67,36 +67,31 @@ mod tests {
     use super::*;
     use crate::UpdateKind;
     use crate::cov::Cov;
-
-    fn lcg(s: &mut u64) -> f64 {
-        *s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    }
+    use crate::tests::{Lcg, rel, rel_col, tol};
 
     /// The compressed rows give the update of the full rows: the same `UᵀU` and `δx` (1e-9
     /// relative in f64, 1e-4 in f32), with one row per column they touch.
-    fn check<S: SqrtScalar>(tol: f64) {
+    fn check<S: SqrtScalar>() {
+        let tol = tol::<S>();
         let (n, c, m) = (40, 24, 90);
-        let mut s = 7u64;
+        let mut g = Lcg(7);
         let sig: Vec<f64> = (0..n).map(|i| 0.5 + 0.01 * i as f64).collect();
         let mut a = Cov::<S>::from_sigmas(&sig, UpdateKind::Pqr);
         // correlate the states with one dense update first
-        let h0 = Mat::<S>::from_fn(n, n, |_, _| S::c(0.3 * lcg(&mut s)));
-        let r0 = Col::<S>::from_fn(n, |_| S::c(lcg(&mut s)));
+        let h0 = Mat::<S>::from_fn(n, n, |_, _| S::c(0.3 * g.next()));
+        let r0 = Col::<S>::from_fn(n, |_| S::c(g.next()));
         let mut dx = Col::<S>::zeros(n);
         a.update_into(h0.as_ref(), r0.as_ref(), &mut dx).unwrap();
         let mut b = a.clone();
         // rows over the columns 1..c (column 0 unused, as the IMU state by MSCKF rows)
         let mut h = Mat::<S>::from_fn(m, n, |_, j| {
             if (1..c).contains(&j) {
-                S::c(lcg(&mut s))
+                S::c(g.next())
             } else {
                 S::zero()
             }
         });
-        let mut r = Col::<S>::from_fn(m, |_| S::c(lcg(&mut s)));
+        let mut r = Col::<S>::from_fn(m, |_| S::c(g.next()));
         let (mut dxa, mut dxb) = (Col::<S>::zeros(n), Col::<S>::zeros(n));
         a.update_into(h.as_ref(), r.as_ref(), &mut dxa).unwrap();
         let (mut ws, mut buf) = (Mat::new(), GrowBuf::default());
@@ -113,31 +108,20 @@ mod tests {
         let hc = h.as_ref().subrows(0, p);
         let rc = r.as_ref().subrows(0, p);
         b.update_into(hc, rc, &mut dxb).unwrap();
-        let (pa, pb) = (a.covariance(), b.covariance());
-        let (mut d, mut t) = (0.0, 0.0);
-        for (ra, rb) in pa.iter().zip(&pb) {
-            for (x, y) in ra.iter().zip(rb) {
-                d += (x - y) * (x - y);
-                t += x * x;
-            }
-        }
-        assert!((d / t).sqrt() < tol, "P differs: {}", (d / t).sqrt());
-        let (mut d, mut t) = (0.0, 0.0);
-        for i in 0..n {
-            d += (dxa[i].f64() - dxb[i].f64()).powi(2);
-            t += dxa[i].f64().powi(2);
-        }
-        assert!((d / t).sqrt() < tol, "δx differs: {}", (d / t).sqrt());
+        let e = rel(&b.covariance(), &a.covariance());
+        assert!(e < tol, "P differs: {e}");
+        let e = rel_col(&dxb, &Col::from_fn(n, |i| dxa[i].f64()));
+        assert!(e < tol, "δx differs: {e}");
     }
 
     #[test]
     fn compressed_rows_give_the_same_update_f64() {
-        check::<f64>(1e-9);
+        check::<f64>();
     }
 
     #[test]
     fn compressed_rows_give_the_same_update_f32() {
-        check::<f32>(1e-4);
+        check::<f32>();
     }
 
     #[test]

@@ -372,12 +372,14 @@ impl<S: SqrtScalar> Filter<S> {
         work.hx.reserve(track_rows, n_max);
         work.hx2.reserve(track_rows, n_max);
         // the MSCKF rows' compression: at most every MSCKF row, over the states before SLAM
-        let msckf_rows = cfg.max_msckf_in_update * track_rows;
-        work.cq
-            .reserve(msckf_rows, clone_start + 6 * (cfg.max_clones + 1) + 1);
+        let (msckf_rows, msckf_cols) = (
+            cfg.max_msckf_in_update * track_rows,
+            clone_start + 6 * (cfg.max_clones + 1) + 1,
+        );
+        work.cq.reserve(msckf_rows, msckf_cols);
         let _ = work.cq_buf.stack(sqrt::filter::staircase_qr_scratch::<S>(
             msckf_rows,
-            clone_start + 6 * (cfg.max_clones + 1) + 1,
+            msckf_cols,
             faer::Par::Seq,
         ));
         // dynamic initialization unprojects with the same cameras (in f64)
@@ -1207,8 +1209,9 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
         let Some(last_imu) = self.imu_buf.last().map(|s| s.t_ns) else {
             return Ok(None);
         };
-        let t_imu = (frame.t_ns + self.td_ns()).min(last_imu);
-        if frame.t_ns + self.td_ns() > last_imu {
+        let t_wanted = frame.t_ns + self.td_ns();
+        let t_imu = t_wanted.min(last_imu);
+        if t_wanted > last_imu {
             // the IMU does not reach the frame's IMU-clock time yet (the pipeline waits for
             // it, see `Backend::time_offset_ns`; only the end of a stream gets here): the clone
             // is taken at the last sample, off by the difference

@@ -8,9 +8,9 @@ use faer::{Col, Mat};
 use sqrt::SqrtScalar;
 
 /// Deterministic pseudo-random numbers in [−1, 1).
-struct Lcg(u64);
+pub(crate) struct Lcg(pub(crate) u64);
 impl Lcg {
-    fn next(&mut self) -> f64 {
+    pub(crate) fn next(&mut self) -> f64 {
         self.0 = self
             .0
             .wrapping_mul(6364136223846793005)
@@ -23,7 +23,7 @@ fn cast<S: SqrtScalar>(m: &Mat<f64>) -> Mat<S> {
     Mat::from_fn(m.nrows(), m.ncols(), |i, j| S::c(m[(i, j)]))
 }
 
-fn rel(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+pub(crate) fn rel(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
     let (mut d, mut s) = (0.0, 0.0);
     for (ra, rb) in a.iter().zip(b) {
         for (x, y) in ra.iter().zip(rb) {
@@ -34,7 +34,7 @@ fn rel(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
     (d / s.max(1e-300)).sqrt()
 }
 
-fn rel_col<S: SqrtScalar>(a: &Col<S>, b: &Col<f64>) -> f64 {
+pub(crate) fn rel_col<S: SqrtScalar>(a: &Col<S>, b: &Col<f64>) -> f64 {
     let (mut d, mut s) = (0.0, 0.0);
     for i in 0..b.nrows() {
         d += (a[i].f64() - b[i]).powi(2);
@@ -43,7 +43,7 @@ fn rel_col<S: SqrtScalar>(a: &Col<S>, b: &Col<f64>) -> f64 {
     (d / s.max(1e-300)).sqrt()
 }
 
-fn tol<S: SqrtScalar>() -> f64 {
+pub(crate) fn tol<S: SqrtScalar>() -> f64 {
     if S::NAME == "f64" { 1e-9 } else { 1e-4 }
 }
 

@@ -109,13 +109,9 @@ fn slam_reobservations_are_gated_per_feature_at_the_95_percent_quantile() {
 /// offset and grew it (24 ms after 60 s, still rising).
 #[test]
 fn time_offset_converges_through_the_pipeline() {
-    let plain = simulated(1.0, true);
-    let mut rig = datasets::Dataset::open(plain.path())
-        .unwrap()
-        .info()
-        .rig
-        .clone()
-        .unwrap();
+    // the simulator's default stream rig (10 Hz camera, 400 Hz IMU), its left camera
+    let mut rig = sim::rigs::euroc_rig(10.0, 400.0, imu::ImuNoise::SIM_DEFAULT);
+    rig.cameras.truncate(1);
     rig.time_offset_ns = 8_000_000;
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = sim::SimConfig::new(sim::OutputFormat::Stream);

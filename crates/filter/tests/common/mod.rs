@@ -68,8 +68,6 @@ pub fn run_stream<S: SqrtScalar>(
     let gt = load_gt(root);
     let mut f = Filter::<S>::new(cfg, &rig, Some(gt.clone())).expect("filter");
     let mut pending: Option<FeatureFrame> = None;
-    // a frame is handed over once the IMU reached its IMU-clock time (camera time plus the
-    // filter's current time offset, as the pipeline does)
     let mut times = Vec::new();
     let mut est = Vec::new();
     let mut t0: Option<i64> = None;
@@ -85,6 +83,8 @@ pub fn run_stream<S: SqrtScalar>(
         match m {
             Measurement::Imu(s) => {
                 f.add_imu(&s).expect("imu");
+                // a frame is handed over once the IMU reached its IMU-clock time (camera time
+                // plus the filter's current time offset, as the pipeline does)
                 let off = f.time_offset_ns().unwrap_or(0);
                 if let Some(fr) = pending.take_if(|fr| s.t_ns >= fr.t_ns + off) {
                     handle(&mut f, &fr, &mut times, &mut est);
