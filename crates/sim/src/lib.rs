@@ -12,6 +12,7 @@ pub mod render;
 pub mod rigs;
 mod run;
 pub mod scene;
+pub mod terrain;
 pub mod texture;
 
 pub use run::{

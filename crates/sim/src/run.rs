@@ -598,8 +598,7 @@ fn scene_along(
         }
     };
     let scene = if street {
-        let zmin = path.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
-        street_along(&path, zmin - CAR_HEIGHT, cfg.seed)
+        street_along(&path, CAR_HEIGHT, cfg.seed)
     } else {
         room_around(&path, 1.3, cfg.seed)
     };

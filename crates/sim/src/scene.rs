@@ -3,6 +3,7 @@
 //! [`Material`]. Ray casting is f32 and analytic (slab tests); scenes are built around a
 //! trajectory so that nothing intersects the path.
 
+use crate::terrain::Terrain;
 use crate::texture::{Material, Pattern};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -22,13 +23,16 @@ pub struct Room {
     pub mats: [Material; 6],
 }
 
-/// An infinite horizontal ground plane z = `z` (roads), seen from above.
+/// The ground seen from above (roads): an infinite horizontal plane z = `z`, or a terrain that
+/// follows a climbing path.
 #[derive(Clone, Debug)]
 pub struct Ground {
-    /// Height, metres.
+    /// Height of the plane, metres (ignored with a terrain).
     pub z: f32,
     /// Surface material.
     pub mat: Material,
+    /// Height field replacing the plane, if any.
+    pub terrain: Option<Terrain>,
 }
 
 /// A solid box rotated by `yaw` about the world z axis; faces −x, +x, −y, +y, −z, +z (local).
@@ -144,8 +148,8 @@ pub(crate) fn shade(n: &V3) -> f32 {
 }
 
 impl Scene {
-    /// Nearest hit among the room and the ground plane: (distance, hit); distance is infinite
-    /// without a hit.
+    /// Nearest hit among the room and the ground plane (not the terrain: [`Scene::terrain_hit`]):
+    /// (distance, hit); distance is infinite without a hit.
     #[inline]
     fn background_hit(&self, o: &V3, d: &V3) -> (f32, Option<Hit<'_>>) {
         let mut best: Option<Hit<'_>> = None;
@@ -178,7 +182,9 @@ impl Scene {
                 });
             }
         }
+        // a terrain is tested last, up to the nearest other hit ([`Scene::terrain_hit`])
         if let Some(g) = &self.ground
+            && g.terrain.is_none()
             && d.z < 0.0
         {
             let t = (g.z - o.z) / d.z;
@@ -193,6 +199,35 @@ impl Scene {
                     mat: &g.mat,
                 });
             }
+        }
+        (t_best, best)
+    }
+
+    /// The terrain's hit if nearer than `t_best` (tested after the boxes: a ray that meets a
+    /// building stops walking the height field there).
+    #[inline]
+    fn terrain_hit<'a>(
+        &'a self,
+        o: &V3,
+        d: &V3,
+        t_best: f32,
+        best: Option<Hit<'a>>,
+    ) -> (f32, Option<Hit<'a>>) {
+        if let Some(g) = &self.ground
+            && let Some(tr) = &g.terrain
+            && let Some((t, n)) = tr.intersect(o, d, t_best)
+        {
+            let p = o + d * t;
+            return (
+                t,
+                Some(Hit {
+                    t,
+                    normal: n,
+                    u: p.x,
+                    v: p.y,
+                    mat: &g.mat,
+                }),
+            );
         }
         (t_best, best)
     }
@@ -231,7 +266,7 @@ impl Scene {
                 best = Some(h);
             }
         }
-        best
+        self.terrain_hit(o, d, t_best, best).1
     }
 
     /// Nearest hit of the unit ray o + t d against the whole scene (no culling structure: for
@@ -244,7 +279,7 @@ impl Scene {
                 best = Some(h);
             }
         }
-        best
+        self.terrain_hit(o, d, t_best, best).1
     }
 
     /// Whether the segment from `a` to `b` is free of surfaces (up to `tol` metres before `b`).
@@ -261,7 +296,7 @@ impl Scene {
         }
         !self.boxes.iter().any(|bx| {
             (bx.center - a).norm() - bx.radius() < t_max && bx.intersect(a, &d, t_max).is_some()
-        })
+        }) && self.terrain_hit(a, &d, t_max, None).1.is_none()
     }
 }
 
@@ -371,13 +406,35 @@ pub fn room_around(path: &[Vector3<f64>], margin: f64, seed: u64) -> Scene {
     }
 }
 
-/// A street scene along a driven path (sensor positions): a textured road plane at `ground_z`,
-/// buildings with windowed facades on both sides, parked cars and poles; nothing closer than
-/// 5 m (buildings) or 2.5 m (cars, poles) to the path.
-pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
+/// Height range of a path above which the street's ground follows it ([`Terrain`]) instead of
+/// being one plane, metres.
+const FLAT_RANGE_M: f32 = 0.5;
+
+/// A street scene along a driven path (sensor positions `height` metres above the road): a
+/// textured road, buildings with windowed facades on both sides, parked cars and poles; nothing
+/// closer than 5 m (buildings) or 2.5 m (cars, poles) to the path. The road is a plane under
+/// the path's lowest point when the path is flat to [`FLAT_RANGE_M`]; else a terrain under the
+/// path (each object standing on the road under the path point it was placed from, and reaching
+/// 4 m below it so that it stands on a slope without floating).
+pub fn street_along(path: &[Vector3<f64>], height: f64, seed: u64) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x57ee7);
     let pts: Vec<V3> = path.iter().map(to_v3).collect();
-    let gz = ground_z as f32;
+    let (zlo, zhi) = pts
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.z), b.max(p.z))
+        });
+    let h = height as f32;
+    let terrain = (zhi - zlo > FLAT_RANGE_M).then(|| {
+        let ground: Vec<V3> = pts.iter().map(|p| V3::new(p.x, p.y, p.z - h)).collect();
+        Terrain::along(&ground, 80.0, 4.0)
+    });
+    // the road under a path point, and how far below it objects reach
+    let (road_z, skirt) = match &terrain {
+        Some(_) => (None, 4.0f32),
+        None => (Some(zlo - h), 0.0),
+    };
+    let ground_at = |p: &V3| road_z.unwrap_or(p.z - h);
     let road = Material {
         base: 0.32,
         noise_amp: 0.16,
@@ -406,6 +463,12 @@ pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
         s_next = s + rng.random_range(5.0..9.0);
         let t = V3::new(seg.x / len, seg.y / len, 0.0);
         let n = V3::new(-t.y, t.x, 0.0);
+        let gz = ground_at(&w[1]) - skirt;
+        // an object of height 2·half standing on the road and reaching `skirt` below it
+        let stand = |c: V3, mut half: V3| {
+            half.z += 0.5 * skirt;
+            (V3::new(c.x, c.y, gz + half.z), half)
+        };
         let yaw = t.y.atan2(t.x);
         let cs = (yaw.cos(), yaw.sin());
         for side in [-1.0f32, 1.0] {
@@ -422,10 +485,11 @@ pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
                 |r: &mut ChaCha8Rng| material(r, (0.4, 0.8), Pattern::Windows(su, sv), 3.0);
             let roof = material(&mut rng, (0.3, 0.6), Pattern::Plain, 3.0);
             let c = w[1] + n * (side * off);
+            let (center, hz) = stand(c, half);
             try_add(
                 SolidBox {
-                    center: V3::new(c.x, c.y, gz + half.z),
-                    half,
+                    center,
+                    half: hz,
                     cs,
                     mats: six(&mut rng, &facade, roof),
                 },
@@ -438,10 +502,11 @@ pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
                 let c = w[1] + n * (side * rng.random_range(4.0..4.6));
                 let body = |r: &mut ChaCha8Rng| material(r, (0.15, 0.85), Pattern::Plain, 0.8);
                 let top = material(&mut rng, (0.15, 0.85), Pattern::Plain, 0.8);
+                let (center, hz) = stand(c, half);
                 try_add(
                     SolidBox {
-                        center: V3::new(c.x, c.y, gz + half.z),
-                        half,
+                        center,
+                        half: hz,
                         cs,
                         mats: six(&mut rng, &body, top),
                     },
@@ -455,10 +520,11 @@ pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
                 let c = w[1] + n * (side * rng.random_range(6.0..7.0));
                 let m = |r: &mut ChaCha8Rng| material(r, (0.2, 0.7), Pattern::Stripes(0.2), 0.3);
                 let top = material(&mut rng, (0.2, 0.7), Pattern::Plain, 0.3);
+                let (center, hz) = stand(c, half);
                 try_add(
                     SolidBox {
-                        center: V3::new(c.x, c.y, gz + half.z),
-                        half,
+                        center,
+                        half: hz,
                         cs,
                         mats: six(&mut rng, &m, top),
                     },
@@ -470,7 +536,11 @@ pub fn street_along(path: &[Vector3<f64>], ground_z: f64, seed: u64) -> Scene {
     }
     Scene {
         room: None,
-        ground: Some(Ground { z: gz, mat: road }),
+        ground: Some(Ground {
+            z: road_z.unwrap_or(zlo - h),
+            mat: road,
+            terrain,
+        }),
         boxes,
         sky: 0.72,
     }
@@ -498,6 +568,38 @@ mod tests {
                 assert!(b.dist2(&to_v3(p)) > 0.49);
             }
         }
+    }
+
+    #[test]
+    fn a_climbing_street_stands_on_a_terrain_under_the_path() {
+        // 300 m climbing 15 m with a bend; the sensor 1.65 m above the road
+        let path: Vec<Vector3<f64>> = (0..300)
+            .map(|k| {
+                let s = k as f64;
+                Vector3::new(s, 20.0 * (s / 150.0).sin(), 1.65 + 0.05 * s)
+            })
+            .collect();
+        let s = street_along(&path, 1.65, 2);
+        let g = s.ground.as_ref().unwrap();
+        let tr = g.terrain.as_ref().expect("a climbing path gets a terrain");
+        // straight down from every path point: the road, 1.65 m below
+        for p in path.iter().step_by(5) {
+            let o = to_v3(p);
+            let h = s.raycast(&o, &-V3::z()).unwrap();
+            assert!((h.t - 1.65).abs() < 0.05, "{p:?}: {}", h.t);
+            assert!(std::ptr::eq(h.mat, &g.mat));
+        }
+        // every object reaches below the road at its centre (none floats on the slope)
+        assert!(s.boxes.len() > 50);
+        for b in &s.boxes {
+            let z = tr.height(b.center.x, b.center.y).unwrap();
+            assert!(b.center.z - b.half.z < z, "{:?} floats above {z}", b.center);
+        }
+        // a flat path keeps the plane
+        let flat: Vec<Vector3<f64>> = path.iter().map(|p| Vector3::new(p.x, p.y, 1.65)).collect();
+        let f = street_along(&flat, 1.65, 2);
+        let g = f.ground.as_ref().unwrap();
+        assert!(g.terrain.is_none() && g.z == 0.0);
     }
 
     #[test]
