@@ -59,7 +59,7 @@ fn f32_square_root_forms_stay_positive_definite_and_the_report_says_so() {
     simulate(&ds, "25", "7");
     let r = d.path().join("r.json");
 
-    let v = report(&ds, &r, &["--backend", "filter"]);
+    let v = report(&ds, &r, &["--backend", "filter", "--update", "pqr"]);
     assert_eq!(v["variant"], "srf-pqr");
     assert_positive(&v, "srf_min_abs_diag_u", 200);
     // every 100 frames: (σ_min/σ_max)² of U, never negative by construction

@@ -7,9 +7,13 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 pub enum UpdateKind {
     /// Square-root filter, `F` by the permuted QR (seed 000 Lemma 2).
-    #[default]
     Pqr,
-    /// Square-root filter, `F` by the Cholesky factor of the normal matrix (sqrtVINS).
+    /// Square-root filter, `F` by the Cholesky factor of the normal matrix (sqrtVINS). The
+    /// default: the benchmark measured it 6–13 % faster than P-QR per frame on all three shared
+    /// streams in f32 (interleaved runs; the update stage's QR is slower than faer's product and
+    /// Cholesky at these sizes), with the same accuracy (cond(F) stays near 1, so forming
+    /// `I + AᵀA` loses nothing in f32).
+    #[default]
     Llt,
     /// Covariance EKF, Joseph form (OpenVINS-style baseline).
     Ekf,
@@ -103,7 +107,7 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
-            update: UpdateKind::Pqr,
+            update: UpdateKind::default(),
             max_clones: 11,
             max_msckf_in_update: 40,
             max_slam: 50,
