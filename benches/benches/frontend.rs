@@ -317,6 +317,16 @@ fn main() {
         evaluate(&r, &out),
     );
     let (ms, md, out) = ours(FrontEndConfig {
+        adaptive_levels: false,
+        ..seq.clone()
+    });
+    report(
+        "frontend whole pyramid (1 thread)",
+        ms,
+        md,
+        evaluate(&r, &out),
+    );
+    let (ms, md, out) = ours(FrontEndConfig {
         grid_size: 40,
         ..seq.clone()
     });

@@ -517,6 +517,19 @@ fn evaluate(r: &Rendered, out: &[FeatureFrame]) -> Eval {
 }
 
 #[test]
+fn forward_tracks_start_at_the_level_their_last_error_needs() {
+    use super::fwd_levels;
+    assert_eq!(fwd_levels(f32::NAN, 3), 3);
+    assert_eq!(fwd_levels(0.0, 3), 1);
+    assert_eq!(fwd_levels(0.2, 3), 1);
+    assert_eq!(fwd_levels(0.5, 3), 2);
+    assert_eq!(fwd_levels(1.4, 3), 2);
+    assert_eq!(fwd_levels(1.6, 3), 3);
+    assert_eq!(fwd_levels(50.0, 3), 3);
+    assert_eq!(fwd_levels(0.0, 0), 0);
+}
+
+#[test]
 fn rendered_sequence_tracks_agree_with_true_projections() {
     let t = std::time::Instant::now();
     let r = render_flight(small_rig(2.0), 3.0, 5);
@@ -574,6 +587,26 @@ fn rendered_sequence_tracks_agree_with_true_projections() {
     assert!(pts0 > 100.0, "{pts0} points per frame");
     assert!(pts1 > 0.4 * pts0, "cam1 {pts1} of cam0 {pts0}");
     assert!(mean_len > 5.0, "mean track length {mean_len}");
+
+    // Starting each track at the level its last prediction error needs keeps the tracks: the
+    // whole pyramid every time tracks no more points, no more accurately.
+    let mut full = FrontEnd::new(
+        FrontEndConfig {
+            adaptive_levels: false,
+            ..cfg.clone()
+        },
+        &r.rig,
+    )
+    .unwrap();
+    let out_full: Vec<FeatureFrame> = r.frames.iter().map(|f| full.process(f).unwrap()).collect();
+    let mut ev_full = evaluate(&r, &out_full);
+    let p95_full = percentile(&mut ev_full.errors, 0.95);
+    println!(
+        "whole pyramid: {} observations, p95 {p95_full:.3} px",
+        ev_full.errors.len()
+    );
+    assert!(n_err as f64 > 0.97 * ev_full.errors.len() as f64);
+    assert!(p95 < 1.15 * p95_full + 0.02, "p95 {p95} vs {p95_full}");
 
     // The same images as 16-bit give the same features (v · 256 · 1/256 is exact).
     let mut fe16 = FrontEnd::new(cfg, &r.rig).unwrap();
