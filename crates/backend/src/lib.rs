@@ -18,6 +18,7 @@ mod init;
 pub mod pipeline;
 pub mod report;
 pub mod resources;
+pub mod stereo_offset;
 pub use diagnostics::{
     Diagnostics, EVENTS_CAP, GaugeDeltas, GaugeEntry, MinTrack, StageClock, StageTimes,
 };

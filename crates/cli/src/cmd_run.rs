@@ -7,7 +7,7 @@
 
 use crate::CliError;
 use crate::mcap_out::{self, McapOut};
-use crate::run_config::{BackendKind, InitKind, RunConfig};
+use crate::run_config::{BackendKind, InitKind, RunConfig, StereoOffsetMode};
 use backend::{
     Backend, FrontStage, GroundTruth, InitMode, Initializer, PipelineMode, PipelineOptions,
     Progress, RunInfo, RunReport, run_pipeline_with_front,
@@ -70,6 +70,11 @@ pub struct RunArgs {
     /// Worker threads of the back end.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Stereo VO on a rectified pinhole pair (KITTI): estimate the second camera's disparity
+    /// offset over the first frames and correct its principal point (auto), or not (off)
+    /// [default: auto].
+    #[arg(long, value_enum)]
+    pub stereo_offset: Option<StereoOffsetMode>,
     /// Initialization: auto, gt (from the ground truth at the first frame) or data (IMU at
     /// rest; VO: identity) [default: auto].
     #[arg(long, value_enum)]
@@ -121,6 +126,9 @@ pub fn effective_config(a: &RunArgs) -> Result<RunConfig, CliError> {
     }
     if let Some(i) = a.init {
         c.run.init = i;
+    }
+    if let Some(m) = a.stereo_offset {
+        c.run.stereo_offset = m;
     }
     if let Some(al) = a.align {
         c.run.align = al;
@@ -423,13 +431,19 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     };
     let ds = Dataset::open_with(path, &opts).map_err(CliError::msg)?;
     let info = ds.info();
-    let Some(rig) = info.rig.clone() else {
+    let Some(mut rig) = info.rig.clone() else {
         return Err(CliError::Msg(format!(
             "{}: the dataset has no calibration; pass one with --calib",
             path.display()
         )));
     };
     let vo = cfg.run.vo;
+    let images = info.format != DataFormat::Stream;
+    // stereo VO on a rectified pair: the disparity offset first (a pass over the first frames)
+    let mut offset_event = None;
+    if vo && images && cfg.run.stereo_offset == StereoOffsetMode::Auto {
+        offset_event = stereo_offset_passes::<S>(path, &opts, &mut rig, cfg, a.quiet)?;
+    }
     if !vo && info.imu.is_none() {
         return Err(CliError::Msg(format!(
             "{}: the dataset has no IMU; run visual odometry with --vo",
@@ -437,7 +451,6 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         )));
     }
     let gt = ground_truth(info)?;
-    let images = info.format != DataFormat::Stream;
     let mode = match cfg.run.init {
         InitKind::Auto => match (gt.is_some(), images) {
             (false, _) => InitMode::Data,
@@ -630,7 +643,8 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
     let written = sink.finish();
     // the run is over: its state goes before the evaluation, which can then reuse the memory
     let backend_name = backend.name();
-    let diag = backend.diagnostics().clone();
+    let mut diag = backend.diagnostics().clone();
+    diag.events.extend(offset_event);
     drop((backend, tracker, stream));
     // the evaluation reads the estimates back as written (streamed, not held: a long run's
     // evaluation stays within the run's memory): the report's figures are those of
@@ -733,6 +747,155 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
         ))),
         (None, false) => Ok(()),
     }
+}
+
+/// Passes of [`stereo_offset_pass`] at most: each runs on the trajectory the previous
+/// correction gave, and the offsets shrink to a fixed point (the first pass reads about three
+/// quarters of it: its trajectory is distorted by the offset it measures, not only scaled).
+/// KITTI 01's excerpt: −0.71, −0.24, +0.03 px.
+const STEREO_OFFSET_PASSES: usize = 3;
+
+/// [`stereo_offset_pass`] until the offset is no longer significant, at most
+/// [`STEREO_OFFSET_PASSES`] times; the report's event line (`None`: not a rectified pair).
+fn stereo_offset_passes<S: SqrtScalar>(
+    path: &Path,
+    opts: &OpenOptions,
+    rig: &mut calib::Rig,
+    cfg: &RunConfig,
+    quiet: bool,
+) -> Result<Option<String>, CliError> {
+    let cx1_start = rig.cameras.get(1).map(|c| c.camera.params()[2]);
+    let mut lines = Vec::new();
+    for _ in 0..STEREO_OFFSET_PASSES {
+        match stereo_offset_pass::<S>(path, opts, rig, cfg)? {
+            None => break,
+            Some((line, applied)) => {
+                if !quiet {
+                    eprintln!("rootvio: {line}");
+                }
+                lines.push(line);
+                if !applied {
+                    break;
+                }
+            }
+        }
+    }
+    if lines.is_empty() {
+        return Ok(None);
+    }
+    let cx = rig.cameras[1].camera.params()[2];
+    Ok(Some(format!(
+        "{}; cam1 cx {:.2} → {:.2} px in all",
+        lines.join("; "),
+        cx1_start.unwrap_or(cx),
+        cx
+    )))
+}
+
+/// One pass of stereo VO's disparity-offset estimation ([`StereoOffsetMode::Auto`]): on a rectified pinhole pair, runs the
+/// front end and the smoother over the first `run.stereo_offset_frames` frames (one thread,
+/// nothing written), fits the disparity offset from the tracks and the estimated trajectory
+/// ([`backend::stereo_offset`]), and moves the second camera's principal point by it when it
+/// is significant (over 0.2 px and 4 standard errors). Returns its line and whether it moved
+/// the principal point (`None`: not a rectified pair, or the first frames failed).
+fn stereo_offset_pass<S: SqrtScalar>(
+    path: &Path,
+    opts: &OpenOptions,
+    rig: &mut calib::Rig,
+    cfg: &RunConfig,
+) -> Result<Option<(String, bool)>, CliError> {
+    let [c0, c1, ..] = rig.cameras.as_slice() else {
+        return Ok(None);
+    };
+    let t_c0_c1 = c0.t_i_c.inverse() * c1.t_i_c;
+    let Some(pair) = backend::stereo_offset::rectified_pair(&c0.camera, &c1.camera, &t_c0_c1)
+    else {
+        return Ok(None);
+    };
+    let ds = Dataset::open_with(path, opts).map_err(CliError::msg)?;
+    let init = Initializer::new(InitMode::Data, None, cfg.init);
+    let mut smoother =
+        Smoother::<S>::new(cfg.smoother.clone(), rig, true, init).map_err(CliError::msg)?;
+    let mut fe = frontend::FrontEnd::new(cfg.frontend.clone(), rig).map_err(CliError::msg)?;
+    let mut frames = Vec::new();
+    let mut front = |f: &measurement::ImageFrame| {
+        let out = fe.process(f).map_err(|e| e.to_string())?;
+        frames.push(out.clone());
+        Ok(out)
+    };
+    let n_max = cfg.run.stereo_offset_frames;
+    let mut seen = 0usize;
+    let stream = ds.measurements().map_err(CliError::msg)?.take_while(|m| {
+        if matches!(m, Ok(measurement::Measurement::Images(_))) {
+            seen += 1;
+        }
+        seen <= n_max
+    });
+    let popts = PipelineOptions {
+        mode: PipelineMode::SingleThread,
+        vo: true,
+        time_offset_ns: rig.time_offset_ns,
+        stop: Some(install_interrupt()),
+        max_imu_gap_ns: backend::DEFAULT_MAX_IMU_GAP_NS,
+        keep_estimates: true,
+    };
+    let (out, failure) = run_pipeline_with_front(
+        &mut smoother,
+        stream,
+        Some(&mut front as &mut dyn FrontStage),
+        &popts,
+        &mut |_| {},
+    );
+    if failure.is_some() {
+        // the run proper meets the same fault and reports it
+        return Ok(None);
+    }
+    let t_i_c0 = c0.t_i_c;
+    let poses: std::collections::HashMap<i64, geometry::SE3<f64>> = out
+        .estimates
+        .iter()
+        .map(|e| {
+            (
+                e.t_ns - rig.time_offset_ns,
+                e.state.t_w_i.cast::<f64>() * t_i_c0,
+            )
+        })
+        .collect();
+    let Some(fit) = backend::stereo_offset::estimate(&pair, &frames, &poses) else {
+        return Ok(Some((
+            format!(
+                "stereo offset: not estimated (too few stereo observations with temporal parallax in the first {} frames)",
+                frames.len()
+            ),
+            false,
+        )));
+    };
+    let apply = fit.offset_px.abs() > 0.2 && fit.offset_px.abs() > 4.0 * fit.sigma_px;
+    let line = format!(
+        "stereo offset: {:+.2} ± {:.2} px over {} observations of the first {} frames (scale {:.3}, residual {:.2} px); {}",
+        fit.offset_px,
+        fit.sigma_px,
+        fit.n,
+        frames.len(),
+        fit.scale,
+        fit.residual_px,
+        if apply {
+            format!(
+                "cam1 cx {:.2} → {:.2} px",
+                pair.cx1,
+                pair.cx1 - fit.offset_px
+            )
+        } else {
+            "calibration kept".to_string()
+        }
+    );
+    if apply {
+        let cam = &mut rig.cameras[1].camera;
+        let mut p = cam.params();
+        p[2] -= fit.offset_px;
+        *cam = camera::Camera::from_params(cam.kind(), &p).map_err(CliError::msg)?;
+    }
+    Ok(Some((line, apply)))
 }
 
 /// Set by the Ctrl-C handler; the pipeline stops at its next item.

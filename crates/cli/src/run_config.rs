@@ -34,6 +34,19 @@ pub enum InitKind {
     Data,
 }
 
+/// Stereo VO on a rectified pinhole pair: whether the second camera's disparity offset is
+/// estimated from the data first (`--stereo-offset`, [`backend::stereo_offset`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum StereoOffsetMode {
+    /// Estimate it over the first `stereo_offset_frames` frames and correct the second
+    /// camera's principal point when the offset is significant (over 0.2 px and 4 standard
+    /// errors); nothing on other rigs or with an IMU.
+    Auto,
+    /// Use the calibration as given.
+    Off,
+}
+
 /// The `[run]` section: what the command line chooses.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -50,6 +63,10 @@ pub struct RunSection {
     pub align: AlignMode,
     /// Measurements read ahead on the reader thread (bounded channel capacity).
     pub queue: usize,
+    /// Stereo VO: estimate the disparity offset of a rectified pair first.
+    pub stereo_offset: StereoOffsetMode,
+    /// Frames of that first pass.
+    pub stereo_offset_frames: usize,
 }
 
 impl Default for RunSection {
@@ -61,6 +78,8 @@ impl Default for RunSection {
             init: InitKind::Auto,
             align: AlignMode::Se3,
             queue: 256,
+            stereo_offset: StereoOffsetMode::Auto,
+            stereo_offset_frames: 100,
         }
     }
 }
