@@ -63,8 +63,8 @@ pub struct RunArgs {
     /// Smoother: marginalization, sqrt (flat QR), sc (Schur) or sc-ldlt.
     #[arg(long, value_parser = serde_enum::<MargKind>, value_name = "sqrt|sc|sc-ldlt")]
     pub marg: Option<MargKind>,
-    /// Filter: update form, pqr (SRF, permuted QR), llt (SRF, Cholesky; the default), ekf or srif (square-root
-    /// information filter; baselines).
+    /// Filter: update form, pqr (SRF, permuted QR), llt (SRF, Cholesky; the default), ekf or
+    /// srif (square-root information filter; baselines).
     #[arg(long, value_parser = serde_enum::<filter::UpdateKind>, value_name = "pqr|llt|ekf|srif")]
     pub update: Option<filter::UpdateKind>,
     /// Worker threads of the back end.

@@ -330,7 +330,7 @@ fn check_config(cfg: &FrontEndConfig) -> Result<(), FrontEndError> {
 /// Coarsest level a frame-to-frame track starts from, given how far its last track ended from
 /// its guess (`corr`, px; NaN: unknown, all `levels`): enough levels to cover `2·corr + 1` px
 /// at one level-px per level, as the backward check ([`patch::track_fb`]) does. A point whose
-/// image motion was predicted to within 0.25 px starts at level 1, within 1.5 px at level 2.
+/// image motion was predicted to within 0.5 px starts at level 1, within 1.5 px at level 2.
 fn fwd_levels(corr: f32, levels: usize) -> usize {
     if !corr.is_finite() {
         return levels;
@@ -754,6 +754,7 @@ impl FrontEnd {
                     }
                 } else {
                     self.pos[k * n + c] = ABSENT;
+                    self.corr[k * n + c] = f32::NAN;
                     self.stats.epipolar_rejected += 1;
                     self.stats.secondary_tracked -= 1;
                 }
