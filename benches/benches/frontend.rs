@@ -317,11 +317,11 @@ fn main() {
         evaluate(&r, &out),
     );
     let (ms, md, out) = ours(FrontEndConfig {
-        adaptive_levels: false,
+        adaptive_levels: true,
         ..seq.clone()
     });
     report(
-        "frontend whole pyramid (1 thread)",
+        "frontend adaptive levels (1 thread)",
         ms,
         md,
         evaluate(&r, &out),

@@ -6,8 +6,8 @@
 //! 2. every track is followed frame to frame in its camera by SE(2) inverse-compositional
 //!    alignment of a mean-normalized patch, coarse to fine (rotation on the finest
 //!    `rotation_levels` levels, translation above), starting at the constant-velocity prediction
-//!    (`predict_motion`; the old position if that fails) and at the coarsest level its last
-//!    prediction error needs (`adaptive_levels`; the whole pyramid if that fails), and kept only
+//!    (`predict_motion`; the old position if that fails), on the whole pyramid (or from the
+//!    coarsest level the track's last prediction error needs, `adaptive_levels`), and kept only
 //!    if tracking back from the result returns within `sqrt(max_recovered_dist2)` px ([`patch`]);
 //! 3. cam0 tracks lost → the track ends in every camera; observations in the other cameras are
 //!    dropped when they fail the epipolar check `|f0ᵀ E fc| ≤ epipolar_error` on unit bearings
@@ -93,8 +93,10 @@ pub struct FrontEndConfig {
     /// displacement, or the camera's median one), falling back to the old position.
     pub predict_motion: bool,
     /// Start a frame-to-frame track at the coarsest level its last prediction error needs
-    /// (`2·error + 1` px at one px per level), falling back to the whole pyramid if it fails:
-    /// tracking ~15 % faster on the bench, more and longer tracks, the same end-to-end ATE.
+    /// (`2·error + 1` px at one px per level), falling back to the whole pyramid if it fails.
+    /// Off by default: the bench tracks ~15 % faster with it, and more and longer tracks, but
+    /// their p95 error grows 0.79 → 0.84 px, and the filter feels it on the rendered EuRoC-like
+    /// sequences (ATE 0.0030–0.0062 → 0.0067–0.0096 m; the smoother's stays 0.0011–0.0067 m).
     pub adaptive_levels: bool,
     /// Run point-wise work on rayon's pool.
     pub parallel: bool,
@@ -120,7 +122,7 @@ impl Default for FrontEndConfig {
             stereo_search_step_px: 20.0,
             u16_scale: 1.0 / 256.0,
             predict_motion: true,
-            adaptive_levels: true,
+            adaptive_levels: false,
             parallel: true,
         }
     }

@@ -588,25 +588,25 @@ fn rendered_sequence_tracks_agree_with_true_projections() {
     assert!(pts1 > 0.4 * pts0, "cam1 {pts1} of cam0 {pts0}");
     assert!(mean_len > 5.0, "mean track length {mean_len}");
 
-    // Starting each track at the level its last prediction error needs keeps the tracks: the
-    // whole pyramid every time tracks no more points, no more accurately.
-    let mut full = FrontEnd::new(
+    // Starting each track at the level its last prediction error needs (`adaptive_levels`)
+    // keeps the tracks: as many points, within 15 % of the whole pyramid's p95 error.
+    let mut ad = FrontEnd::new(
         FrontEndConfig {
-            adaptive_levels: false,
+            adaptive_levels: true,
             ..cfg.clone()
         },
         &r.rig,
     )
     .unwrap();
-    let out_full: Vec<FeatureFrame> = r.frames.iter().map(|f| full.process(f).unwrap()).collect();
-    let mut ev_full = evaluate(&r, &out_full);
-    let p95_full = percentile(&mut ev_full.errors, 0.95);
+    let out_ad: Vec<FeatureFrame> = r.frames.iter().map(|f| ad.process(f).unwrap()).collect();
+    let mut ev_ad = evaluate(&r, &out_ad);
+    let p95_ad = percentile(&mut ev_ad.errors, 0.95);
     println!(
-        "whole pyramid: {} observations, p95 {p95_full:.3} px",
-        ev_full.errors.len()
+        "adaptive levels: {} observations, p95 {p95_ad:.3} px",
+        ev_ad.errors.len()
     );
-    assert!(n_err as f64 > 0.97 * ev_full.errors.len() as f64);
-    assert!(p95 < 1.15 * p95_full + 0.02, "p95 {p95} vs {p95_full}");
+    assert!(ev_ad.errors.len() as f64 > 0.97 * n_err as f64);
+    assert!(p95_ad < 1.15 * p95 + 0.02, "p95 {p95_ad} vs {p95}");
 
     // The same images as 16-bit give the same features (v · 256 · 1/256 is exact).
     let mut fe16 = FrontEnd::new(cfg, &r.rig).unwrap();
