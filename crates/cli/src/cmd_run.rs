@@ -752,7 +752,7 @@ pub fn run<S: SqrtScalar>(a: &RunArgs, path: &Path, cfg: &RunConfig) -> Result<(
 /// Passes of [`stereo_offset_pass`] at most: each runs on the trajectory the previous
 /// correction gave, and the offsets shrink to a fixed point (the first pass reads about three
 /// quarters of it: its trajectory is distorted by the offset it measures, not only scaled).
-/// KITTI 01's excerpt: −0.71, −0.24, +0.03 px.
+/// KITTI 01's excerpt: −0.73, then −0.17 px (under the bar).
 const STEREO_OFFSET_PASSES: usize = 3;
 
 /// [`stereo_offset_pass`] until the offset is no longer significant, at most
