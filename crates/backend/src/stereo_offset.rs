@@ -2,7 +2,7 @@
 //!
 //! A horizontal principal-point error of the second camera adds a constant `e` px to every
 //! measured disparity. Stereo VO reads depth from disparity, so `e` biases far points most
-//! (KITTI's stock calibration of sequences 00–02: ≈ −1.2 px, the path 10–15 % too long; see
+//! (KITTI's stock calibration of sequences 00–02: about −1 px, the path 10–15 % too long; see
 //! `datasets/kitti/README.md`). The temporal track of a point in the first camera alone gives
 //! its depth up to the trajectory's scale `s`, whatever the offset. For rectified cameras
 //! (`u₀ − u₁ = f·b / Z` plus the principal points' difference) the measured disparities then

@@ -792,9 +792,10 @@ fn stereo_offset_passes<S: SqrtScalar>(
     )))
 }
 
-/// One pass of stereo VO's disparity-offset estimation ([`StereoOffsetMode::Auto`]): on a rectified pinhole pair, runs the
-/// front end and the smoother over the first `run.stereo_offset_frames` frames (one thread,
-/// nothing written), fits the disparity offset from the tracks and the estimated trajectory
+/// One pass of stereo VO's disparity-offset estimation ([`StereoOffsetMode::Auto`]): on a
+/// rectified pinhole pair, runs the front end and the smoother over the first
+/// `run.stereo_offset_frames` frames (one thread, nothing written; their features are held,
+/// a few kB per frame), fits the disparity offset from the tracks and the estimated trajectory
 /// ([`backend::stereo_offset`]), and moves the second camera's principal point by it when it
 /// is significant (over 0.2 px and 4 standard errors). Returns its line and whether it moved
 /// the principal point (`None`: not a rectified pair, or the first frames failed).
