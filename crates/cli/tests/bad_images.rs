@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 mod common;
-use common::{rootvio, stderr};
+use common::{copy_dir, rootvio, simulate, stderr};
 
 /// Exit code 2 and exactly one line `rootvio: error: …` containing every needle.
 fn assert_one_line_error(o: &Output, needles: &[&str]) {
@@ -25,33 +25,6 @@ fn assert_one_line_error(o: &Output, needles: &[&str]) {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-fn simulate(format: &str, duration: &str, out: &Path) {
-    let o = rootvio(&[
-        "simulate",
-        "--format",
-        format,
-        "--duration",
-        duration,
-        "--out",
-        s(out),
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "simulate: {}", stderr(&o));
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let t = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &t);
-        } else {
-            std::fs::copy(e.path(), &t).unwrap();
-        }
-    }
 }
 
 /// A fresh copy of `base` named `name` under `root`.
@@ -138,7 +111,7 @@ fn euroc_faults_stop_with_one_line_or_are_counted() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
     let base = root.join("base");
-    simulate("euroc", "3", &base);
+    simulate(&base, "euroc", "3");
 
     // wrong path; a folder or file of no known format
     run_err(&root.join("nope"), &[], &["nope"]);
@@ -338,7 +311,7 @@ fn mcap_faults_stop_with_one_line() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
     let base = root.join("bag");
-    simulate("mcap", "1", &base);
+    simulate(&base, "mcap", "1");
     let mcap = |d: &Path| {
         std::fs::read_dir(d)
             .unwrap()

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 mod common;
-use common::{rootvio, stderr, stdout};
+use common::{rootvio, simulate, stderr, stdout};
 
 /// Exit code 2 and exactly one line `rootvio: error: …` containing `needle`.
 fn assert_one_line_error(o: &Output, needle: &str) {
@@ -105,25 +105,6 @@ fn argument_errors_exit_2() {
 
 fn simulate_stream(dir: &Path) {
     simulate(dir, "stream", "8");
-}
-
-/// `rootvio simulate --out DIR --format FORMAT --duration SECS --quiet`, which must succeed.
-fn simulate(dir: &Path, format: &str, secs: &str) {
-    let o = rootvio(&[
-        "simulate",
-        "--out",
-        dir.to_str().unwrap(),
-        "--format",
-        format,
-        "--duration",
-        secs,
-        "--quiet",
-    ]);
-    assert!(
-        o.status.success(),
-        "simulate {format} failed: {}",
-        stderr(&o)
-    );
 }
 
 /// The whole path (open, ground truth, pipeline, back end) on a stream: whatever the back end

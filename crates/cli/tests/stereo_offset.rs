@@ -5,7 +5,7 @@
 use std::path::Path;
 
 mod common;
-use common::{ok, rootvio};
+use common::{copy_dir, ok, rootvio, simulate};
 
 /// `rootvio run --vo` on `ds`: the report.
 fn vo(ds: &Path, report: &Path, mode: &str) -> serde_json::Value {
@@ -59,35 +59,11 @@ fn ate(r: &serde_json::Value) -> f64 {
 fn an_offset_put_into_a_rendered_calibration_is_found_and_an_exact_one_kept() {
     let d = tempfile::tempdir().unwrap();
     let exact = d.path().join("exact");
-    let o = rootvio(&[
-        "simulate",
-        "--out",
-        exact.to_str().unwrap(),
-        "--format",
-        "kitti",
-        "--duration",
-        "10",
-        "--quiet",
-    ]);
-    ok(&o, "simulate");
+    simulate(&exact, "kitti", "10");
     // the same drive with cam1's principal point 1.2 px off in its calibration
     let off = d.path().join("off");
+    copy_dir(&exact, &off);
     let seq = Path::new("sequences/00");
-    for sub in ["image_0", "image_1"] {
-        let to = off.join(seq).join(sub);
-        std::fs::create_dir_all(&to).unwrap();
-        for e in std::fs::read_dir(exact.join(seq).join(sub)).unwrap() {
-            let e = e.unwrap();
-            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-        }
-    }
-    std::fs::create_dir_all(off.join("poses")).unwrap();
-    std::fs::copy(exact.join("poses/00.txt"), off.join("poses/00.txt")).unwrap();
-    std::fs::copy(
-        exact.join(seq).join("times.txt"),
-        off.join(seq).join("times.txt"),
-    )
-    .unwrap();
     let calib = std::fs::read_to_string(exact.join(seq).join("calib.txt")).unwrap();
     let cx1: f64 = calib
         .lines()

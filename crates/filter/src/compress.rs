@@ -12,9 +12,9 @@ use sqrt::SqrtScalar;
 use sqrt::filter::{staircase_qr_in_place, staircase_qr_scratch};
 
 /// Whether compressing `m` rows over `c` columns pays before an update over `n` states: the
-/// QR costs about `2 m c²` flops, the update about `3 m n²` (P-QR: `A = HUᵀ` and its QR), and
-/// the copies and the narrower QR run at a lower rate, so compression is asked to save at
-/// least twice its flops: `4 m c² < 3 (m − c) n²`. (At break-even, `2 m c²`, it made the
+/// QR costs about `2 m c²` flops, the update about `3 m n²` (`A = HUᵀ`, then its QR or its
+/// Gram matrix), and the copies and the narrower QR run at a lower rate, so compression is
+/// asked to save at least twice its flops: `4 m c² < 3 (m − c) n²`. (At break-even, `2 m c²`, it made the
 /// `udel_gore_stereo` stream 4 % slower; on rendered stereo images, about 850 MSCKF rows over
 /// ~116 of ~270 states, it passes easily.)
 pub(crate) fn pays(m: usize, c: usize, n: usize) -> bool {

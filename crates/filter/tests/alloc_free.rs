@@ -50,10 +50,8 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
     (r, ALLOCS.with(|a| a.get()) - before)
 }
 
-/// Allocations per frame (IMU samples since the previous frame included) after `warm_s`, and
-/// the number of SLAM initializations so far at each of those frames.
-/// Per measured frame: (allocations, SLAM initializations so far, t); and the MSCKF rows
-/// compressed while measured.
+/// Per frame after `warm_s`: (allocations, IMU samples since the previous frame included; SLAM
+/// initializations so far; t), and the MSCKF rows compressed over those frames.
 fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> (Vec<(usize, usize, i64)>, u64) {
     let dir = tempfile::tempdir().unwrap();
     let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);

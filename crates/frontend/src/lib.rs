@@ -204,8 +204,6 @@ struct Job {
     alt: Option<[f32; 2]>,
     /// Further starting points (stereo matching): `search[a..b]` of the front end.
     search: (u32, u32),
-    /// Coarsest pyramid level to start from (frame-to-frame tracking).
-    top: u32,
     out: Option<[f32; 2]>,
 }
 
@@ -615,11 +613,6 @@ impl FrontEnd {
                         }
                         _ => (p, None),
                     };
-                    let top = if self.cfg.adaptive_levels {
-                        fwd_levels(self.corr[k * n + c], self.cfg.levels)
-                    } else {
-                        self.cfg.levels
-                    };
                     self.jobs.push(Job {
                         cam: c as u32,
                         idx: k as u32,
@@ -627,17 +620,21 @@ impl FrontEnd {
                         guess,
                         alt,
                         search: (0, 0),
-                        top: top as u32,
                         out: None,
                     });
                 }
             }
         }
         let (prev, cur, pat, prm) = (&self.prev, &self.cur, &self.layout, &self.params);
+        let (corr, adaptive) = (&self.corr, self.cfg.adaptive_levels);
         run(self.cfg.parallel, &mut self.jobs, |j| {
             let c = j.cam as usize;
-            let top = j.top as usize;
             // the levels the last prediction error needs, then all of them if that fails
+            let top = if adaptive {
+                fwd_levels(corr[j.idx as usize * n + c], prm.levels)
+            } else {
+                prm.levels
+            };
             if top < prm.levels {
                 let pt = TrackParams {
                     levels: top,
@@ -918,7 +915,6 @@ impl FrontEnd {
                     guess,
                     alt,
                     search,
-                    top: u32::MAX,
                     out: None,
                 });
             }

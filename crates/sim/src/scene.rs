@@ -203,8 +203,8 @@ impl Scene {
         (t_best, best)
     }
 
-    /// The terrain's hit if nearer than `t_best` (tested after the boxes: a ray that meets a
-    /// building stops walking the height field there).
+    /// The terrain's hit if nearer than `t_best`, else `best` (tested after the boxes: a ray
+    /// that meets a building stops walking the height field there).
     #[inline]
     fn terrain_hit<'a>(
         &'a self,
@@ -212,24 +212,21 @@ impl Scene {
         d: &V3,
         t_best: f32,
         best: Option<Hit<'a>>,
-    ) -> (f32, Option<Hit<'a>>) {
+    ) -> Option<Hit<'a>> {
         if let Some(g) = &self.ground
             && let Some(tr) = &g.terrain
             && let Some((t, n)) = tr.intersect(o, d, t_best)
         {
             let p = o + d * t;
-            return (
+            return Some(Hit {
                 t,
-                Some(Hit {
-                    t,
-                    normal: n,
-                    u: p.x,
-                    v: p.y,
-                    mat: &g.mat,
-                }),
-            );
+                normal: n,
+                u: p.x,
+                v: p.y,
+                mat: &g.mat,
+            });
         }
-        (t_best, best)
+        best
     }
 
     /// Hit of box `i` if nearer than `t_best`.
@@ -266,7 +263,7 @@ impl Scene {
                 best = Some(h);
             }
         }
-        self.terrain_hit(o, d, t_best, best).1
+        self.terrain_hit(o, d, t_best, best)
     }
 
     /// Nearest hit of the unit ray o + t d against the whole scene (no culling structure: for
@@ -279,7 +276,7 @@ impl Scene {
                 best = Some(h);
             }
         }
-        self.terrain_hit(o, d, t_best, best).1
+        self.terrain_hit(o, d, t_best, best)
     }
 
     /// Whether the segment from `a` to `b` is free of surfaces (up to `tol` metres before `b`).
@@ -296,7 +293,7 @@ impl Scene {
         }
         !self.boxes.iter().any(|bx| {
             (bx.center - a).norm() - bx.radius() < t_max && bx.intersect(a, &d, t_max).is_some()
-        }) && self.terrain_hit(a, &d, t_max, None).1.is_none()
+        }) && self.terrain_hit(a, &d, t_max, None).is_none()
     }
 }
 

@@ -34,68 +34,51 @@ pub struct Terrain {
 /// Visits the cells of a `cell`-sized grid with origin `(x0, y0)` and `nx × ny` cells met by
 /// the ray `o + t d` for `t ∈ [t0, t1]` (the ray's start inside the grid's box), in order,
 /// calling `f(ix, iy, t_in, t_out)`; stops when `f` returns `Some`.
-#[allow(clippy::too_many_arguments)]
 fn walk<T>(
     o: &V3,
     d: &V3,
     (x0, y0, cell): (f32, f32, f32),
-    (nx, ny): (usize, usize),
+    n: [usize; 2],
     t0: f32,
     t1: f32,
     mut f: impl FnMut(usize, usize, f32, f32) -> Option<T>,
 ) -> Option<T> {
-    let px = (o.x + d.x * t0 - x0) / cell;
-    let py = (o.y + d.y * t0 - y0) / cell;
-    let mut ix = (px.floor().max(0.0) as usize).min(nx - 1);
-    let mut iy = (py.floor().max(0.0) as usize).min(ny - 1);
-    // t to the next x and y cell boundary, and per cell
-    let axis = |p: f32, i: usize, dd: f32| -> (f32, f32) {
-        if dd > 0.0 {
-            (t0 + ((i + 1) as f32 - p) * cell / dd, cell / dd)
-        } else if dd < 0.0 {
-            (t0 + (i as f32 - p) * cell / dd, -cell / dd)
-        } else {
-            (f32::INFINITY, f32::INFINITY)
+    let origin = [x0, y0];
+    let mut idx = [0usize; 2];
+    // per axis: t of the next cell boundary, and t per cell
+    let mut t_next = [f32::INFINITY; 2];
+    let mut t_step = [f32::INFINITY; 2];
+    for k in 0..2 {
+        let p = (o[k] + d[k] * t0 - origin[k]) / cell;
+        idx[k] = (p.floor().max(0.0) as usize).min(n[k] - 1);
+        if d[k] > 0.0 {
+            t_next[k] = t0 + ((idx[k] + 1) as f32 - p) * cell / d[k];
+            t_step[k] = cell / d[k];
+        } else if d[k] < 0.0 {
+            t_next[k] = t0 + (idx[k] as f32 - p) * cell / d[k];
+            t_step[k] = -cell / d[k];
         }
-    };
-    let (mut tx, dtx) = axis(px, ix, d.x);
-    let (mut ty, dty) = axis(py, iy, d.y);
+    }
     let mut t = t0;
     loop {
-        let t_out = tx.min(ty).min(t1);
-        if let Some(v) = f(ix, iy, t, t_out) {
+        let t_out = t_next[0].min(t_next[1]).min(t1);
+        if let Some(v) = f(idx[0], idx[1], t, t_out) {
             return Some(v);
         }
         if t_out >= t1 {
             return None;
         }
         t = t_out;
-        if tx <= ty {
-            tx += dtx;
-            if d.x > 0.0 {
-                ix += 1;
-                if ix >= nx {
-                    return None;
-                }
-            } else {
-                if ix == 0 {
-                    return None;
-                }
-                ix -= 1;
+        // step along the axis whose boundary comes first; leaving the grid ends the walk
+        let k = if t_next[0] <= t_next[1] { 0 } else { 1 };
+        t_next[k] += t_step[k];
+        if d[k] > 0.0 {
+            idx[k] += 1;
+            if idx[k] >= n[k] {
+                return None;
             }
         } else {
-            ty += dty;
-            if d.y > 0.0 {
-                iy += 1;
-                if iy >= ny {
-                    return None;
-                }
-            } else {
-                if iy == 0 {
-                    return None;
-                }
-                iy -= 1;
-            }
+            idx[k] = idx[k].checked_sub(1)?;
         }
     }
 }
@@ -247,7 +230,7 @@ impl Terrain {
             o,
             d,
             (self.x0, self.y0, bcell),
-            (self.bx, self.by),
+            [self.bx, self.by],
             t0,
             t1,
             |bi, bj, ta, tb| {
@@ -258,7 +241,7 @@ impl Terrain {
                     o,
                     d,
                     (self.x0, self.y0, self.cell),
-                    (cx, cy),
+                    [cx, cy],
                     ta,
                     tb,
                     |ix, iy, tc, td| {

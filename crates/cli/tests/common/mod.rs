@@ -26,3 +26,33 @@ pub fn stdout(o: &Output) -> String {
 pub fn ok(o: &Output, what: &str) {
     assert!(o.status.success(), "{what}: {}", stderr(o));
 }
+
+/// `rootvio simulate --out DIR --format FORMAT --duration SECS --quiet`, which must succeed.
+#[track_caller]
+pub fn simulate(dir: &std::path::Path, format: &str, secs: &str) {
+    let o = rootvio(&[
+        "simulate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--format",
+        format,
+        "--duration",
+        secs,
+        "--quiet",
+    ]);
+    ok(&o, &format!("simulate {format}"));
+}
+
+/// Copies the folder `from` to `to`, recursively.
+pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let t = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), &t).unwrap();
+        }
+    }
+}
