@@ -102,6 +102,10 @@ pub struct FilterConfig {
     /// Take the covariance's smallest eigenvalue every this many frames for the report's
     /// health record (0: never; an O(n³) decomposition that allocates).
     pub health_eig_every: u64,
+    /// Feature tracks reserved for at construction (their observation vectors, the track
+    /// table and the per-frame selection lists), so that a frame allocates nothing until more
+    /// tracks than this are alive at once; beyond it they grow as needed.
+    pub reserve_tracks: usize,
 }
 
 impl Default for FilterConfig {
@@ -137,6 +141,7 @@ impl Default for FilterConfig {
             record_cond: true,
             compress_msckf: true,
             health_eig_every: crate::cov::HEALTH_EIG_EVERY,
+            reserve_tracks: 1024,
         }
     }
 }

@@ -106,6 +106,9 @@ struct SlamFeature<S: Scalar> {
     fails: u32,
 }
 
+/// IMU samples buffered before the oldest no longer needed are dropped (20 s at 200 Hz).
+const IMU_BUF_MAX: usize = 4096;
+
 /// Per-frame buffers, kept between frames so that the square-root filter's frame allocates
 /// nothing once the window is full (capacities only grow): the feature bookkeeping, one
 /// feature's rows, the stacked update rows and `δx`.
@@ -214,6 +217,12 @@ impl<S: SqrtScalar> Work<S> {
         self.h
             .resize_with(0, width.max(self.h.ncols()), |_, _| S::zero());
         self.hr.truncate(0);
+    }
+
+    /// An empty observation vector for a new track, from the pool when it has one; `cap` is
+    /// the most a track holds (one observation per clone and camera).
+    fn track_vec(pool: &mut Vec<Vec<Obs>>, cap: usize) -> Vec<Obs> {
+        pool.pop().unwrap_or_else(|| Vec::with_capacity(cap))
     }
 
     /// Returns a finished track's observation vector to the pool (capacity kept).
@@ -367,6 +376,28 @@ impl<S: SqrtScalar> Filter<S> {
             q: Mat::zeros(15, 15),
             ..Work::default()
         };
+        // the track bookkeeping, for `reserve_tracks` alive at once: capacities that would
+        // otherwise reach their high-water mark at some frame long after the start
+        let nt = cfg.reserve_tracks;
+        let track_cap = nc * (cfg.max_clones + 1);
+        work.pool = (0..nt).map(|_| Vec::with_capacity(track_cap)).collect();
+        work.pool.reserve(nt);
+        work.seen.reserve(nt);
+        work.slam_ids.reserve(cfg.max_slam);
+        work.slam_obs.reserve(nc * cfg.max_slam);
+        work.slam_group.reserve(track_cap);
+        for v in [
+            &mut work.lost,
+            &mut work.marg,
+            &mut work.maxtrack,
+            &mut work.msckf,
+        ] {
+            v.reserve(nt);
+        }
+        work.slam_new.reserve(cfg.max_slam);
+        work.slam_seen.reserve(cfg.max_slam);
+        work.drop.reserve(n_max);
+        work.empty.reserve(nt);
         work.h.reserve(m_max, n_max);
         work.hr.reserve(m_max);
         work.hx.reserve(track_rows, n_max);
@@ -382,6 +413,7 @@ impl<S: SqrtScalar> Filter<S> {
             msckf_cols,
             faer::Par::Seq,
         ));
+        let (max_clones, max_slam) = (cfg.max_clones, cfg.max_slam);
         // dynamic initialization unprojects with the same cameras (in f64)
         let mut init = init;
         init.set_rig(InitRig {
@@ -396,7 +428,7 @@ impl<S: SqrtScalar> Filter<S> {
             cfg,
             init,
             diag: Diagnostics::default(),
-            imu_buf: Vec::new(),
+            imu_buf: Vec::with_capacity(IMU_BUF_MAX + 1),
             initialized: false,
             t_init_ns: 0,
             x: NavState::identity(0),
@@ -405,10 +437,10 @@ impl<S: SqrtScalar> Filter<S> {
             td_col,
             cams,
             clone_start,
-            clones: VecDeque::new(),
-            slam: Vec::new(),
+            clones: VecDeque::with_capacity(max_clones + 2),
+            slam: Vec::with_capacity(max_slam),
             cov,
-            tracks: HashMap::new(),
+            tracks: HashMap::with_capacity(nt),
             frames: 0,
             work,
             n_max,
@@ -846,12 +878,7 @@ impl<S: SqrtScalar> Filter<S> {
                 } else {
                     self.tracks
                         .entry(o.id)
-                        .or_insert_with(|| {
-                            // a track holds at most one observation per clone and camera
-                            w.pool
-                                .pop()
-                                .unwrap_or_else(|| Vec::with_capacity(track_cap))
-                        })
+                        .or_insert_with(|| Work::<S>::track_vec(&mut w.pool, track_cap))
                         .push(ob);
                 }
             }
@@ -1196,7 +1223,7 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
         } else {
             sample.t_ns - 2_000_000_000
         };
-        if self.imu_buf.len() > 4096 {
+        if self.imu_buf.len() > IMU_BUF_MAX {
             let k = self.imu_buf.partition_point(|s| s.t_ns < keep_from);
             if k > 1 {
                 self.imu_buf.drain(..k - 1);
@@ -1241,9 +1268,15 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
             self.diag.push_event(init.how);
             // first clone without propagation
             self.propagate_and_clone(t_imu)?;
+            let track_cap = self.cams.len() * (self.cfg.max_clones + 1);
+            let pool = &mut self.work.pool;
             for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
                 for o in obs {
-                    self.tracks.entry(o.id).or_default().push(Obs {
+                    let track = self
+                        .tracks
+                        .entry(o.id)
+                        .or_insert_with(|| Work::<S>::track_vec(pool, track_cap));
+                    track.push(Obs {
                         t_ns: t_imu,
                         cam: ci,
                         uv: Vector2::new(o.uv[0], o.uv[1]),

@@ -1,9 +1,12 @@
 //! The square-root filter's frame allocates nothing once the window is full: a counting global
-//! allocator over `add_imu` and `add_frame` of a simulated stereo stream (seed 000 Table II
-//! settings), after the first 20 s (the track pool, hash tables and workspaces have grown by then). The one allocation `add_frame` keeps is the boxed pose
-//! covariance of the estimate it returns. Run MSCKF-only and with SLAM features (their
-//! initialization into `U` on most frames, and the MSCKF rows' compression on some).
-//! (A test binary of its own: the counting allocator is global.)
+//! allocator over `add_imu` and `add_frame` of simulated stereo streams (seed 000 Table II
+//! settings, three seeds), after the first 5 s (the window is full and SLAM features are on by
+//! then; the track bookkeeping is reserved at construction, so no buffer reaches a new
+//! high-water mark later, which on another machine's rounding could fall on any frame). The
+//! one allocation `add_frame` keeps is the boxed pose covariance of the estimate it returns.
+//! Run MSCKF-only and with SLAM features (their initialization into `U` on most frames, and
+//! the MSCKF rows' compression on some). (A test binary of its own: the counting allocator is
+//! global.)
 
 use backend::{Backend, GroundTruth};
 use filter::{Filter, FilterConfig, UpdateKind};
@@ -52,11 +55,16 @@ fn count<R>(f: impl FnOnce() -> R) -> (R, usize) {
 
 /// Per frame after `warm_s`: (allocations, IMU samples since the previous frame included; SLAM
 /// initializations so far; t), and the MSCKF rows compressed over those frames.
-fn per_frame(kind: UpdateKind, max_slam: usize, warm_s: f64) -> (Vec<(usize, usize, i64)>, u64) {
+fn per_frame(
+    kind: UpdateKind,
+    max_slam: usize,
+    seed: u64,
+    warm_s: f64,
+) -> (Vec<(usize, usize, i64)>, u64) {
     let dir = tempfile::tempdir().unwrap();
     let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
-    sc.duration_s = Some(40.0);
-    sc.seed = 3;
+    sc.duration_s = Some(25.0);
+    sc.seed = seed;
     sim::simulate(&sc, dir.path(), &|_, _| {}).unwrap();
     let ds = datasets::Dataset::open(dir.path()).unwrap();
     let rig = ds.info().rig.clone().unwrap();
@@ -123,8 +131,8 @@ fn check(kind: UpdateKind) {
     // MSCKF only, then with SLAM features (re-observations, delayed initialization into U and
     // marginalization on most frames): every frame after the warm-up allocates exactly the
     // estimate's box
-    for max_slam in [0, 50] {
-        let (v, compressed) = per_frame(kind, max_slam, 20.0);
+    for (seed, max_slam) in [(3, 0), (3, 50), (8, 0), (8, 50), (10, 0), (10, 50)] {
+        let (v, compressed) = per_frame(kind, max_slam, seed, 5.0);
         assert!(v.len() > 150, "{}", v.len());
         // with SLAM columns the MSCKF rows are compressed on some measured frames
         assert!(
@@ -134,7 +142,7 @@ fn check(kind: UpdateKind) {
         let bad: Vec<_> = v.iter().filter(|x| x.0 != 1).take(10).collect();
         assert!(
             bad.is_empty(),
-            "{kind:?}, max_slam {max_slam}: frames allocating ≠ 1 (allocs, SLAM inits so far, t): {bad:?}"
+            "{kind:?}, seed {seed}, max_slam {max_slam}: frames allocating ≠ 1 (allocs, SLAM inits so far, t): {bad:?}"
         );
         let inits = v.last().unwrap().1 - v[0].1;
         assert!(
