@@ -180,6 +180,72 @@ impl<S: SqrtScalar, B> Default for MargBuffers<S, B> {
     }
 }
 
+/// Landmarks one marginalization is reserved for (lost ones and those of a dropped keyframe).
+const MARG_LANDMARKS: usize = 4096;
+
+/// Rows of `[J | r]` one marginalization has room for before it grows (its landmarks' nullspace
+/// rows, the IMU factors and the old prior; a few hundred on the simulated sequences).
+const MARG_ROWS: usize = 1024;
+
+/// Landmark blocks one marginalization has ready (the rendered and simulated sequences
+/// marginalize up to ~32 landmarks at once; beyond, the blocks double).
+const MARG_BLOCKS: usize = 64;
+
+impl<S: SqrtScalar, B: LandmarkLinearization<S>> MargBuffers<S, B> {
+    /// Buffers reserved for a window of at most `frames` frames of `cams` cameras: the frame
+    /// and column lists to their bounds, the landmark list for [`MARG_LANDMARKS`], and
+    /// [`MARG_BLOCKS`] landmark blocks of the largest size. The stacked rows and the QR
+    /// workspace grow with headroom. A buffer left to grow to its high-water mark allocates on
+    /// whichever frame first needs more, and which frame that is depends on the machine's
+    /// rounding.
+    fn reserved(frames: usize, cams: usize) -> Self {
+        let mut b = Self {
+            blocks: (0..MARG_BLOCKS)
+                .map(|_| {
+                    let mut l = B::default();
+                    l.block_mut().reserve(frames * cams, frames);
+                    l
+                })
+                .collect(),
+            ..Self::default()
+        };
+        // the lists hold the window's frames, plus one more while a frame is being added
+        let (frames, dims) = (frames + 1, (frames + 1) * FULL_DIM);
+        for v in [
+            &mut b.full,
+            &mut b.marg_all,
+            &mut b.convert,
+            &mut b.kfs,
+            &mut b.drop_kf,
+            &mut b.cands,
+        ] {
+            v.reserve(frames);
+        }
+        b.aom.reserve(frames);
+        b.order.slots.reserve(frames);
+        b.col_start.reserve(frames);
+        b.kept.reserve(frames);
+        b.cmap.reserve(frames);
+        b.lm_marg.reserve(MARG_LANDMARKS);
+        for v in [&mut b.cols, &mut b.prior_cols] {
+            v.reserve(dims);
+        }
+        b.prior_delta.reserve(dims);
+        b.re.reserve(dims);
+        sqrt::util::reserve_with_headroom(&mut b.spare.j, dims, dims);
+        b.spare.r.reserve(dims);
+        b.delta.reserve(dims);
+        // the stacked rows and the flat QR's workspace for MARG_ROWS rows
+        let cols = (dims + 1).next_multiple_of(16);
+        b.stacked.reserve(MARG_ROWS, cols);
+        b.qr_cap = (MARG_ROWS, cols);
+        b.qr_buf = MemBuffer::new(sqrt::marg::flat_qr_marginalize_scratch::<S>(
+            MARG_ROWS, cols,
+        ));
+        b
+    }
+}
+
 impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
     /// A new engine.
     pub fn new(
@@ -196,6 +262,8 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             t_i_c: rig.t_i_c.iter().map(|t| t.cast()).collect(),
             gravity: imu::gravity_w::<f64>().norm(),
         });
+        // as `max_block_size`: the window's frames and the one being added
+        let (window_frames, n_cams) = (cfg.max_states + cfg.max_kfs + 1, rig.cams.len());
         let pool = (cfg.threads > 1).then(|| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(cfg.threads)
@@ -229,9 +297,13 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             block_ok: Vec::new(),
             block_cost: Vec::new(),
             scratch: (0..nscratch)
-                .map(|_| Mutex::new(Scratch::default()))
+                .map(|_| Mutex::new(Scratch::with_capacity(window_frames * n_cams)))
                 .collect(),
-            lin: Linearization::default(),
+            lin: {
+                let mut l = Linearization::default();
+                l.order.slots.reserve(window_frames + 1);
+                l
+            },
             dx: Vec::new(),
             bs: Vec::new(),
             lm_ids: Vec::new(),
@@ -240,7 +312,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             tri_ids: Vec::new(),
             prior_buf: Vec::new(),
             prior_g: Mat::zeros(0, 0),
-            marg_bufs: Some(Box::default()),
+            marg_bufs: Some(Box::new(MargBuffers::reserved(window_frames, n_cams))),
             pairs: PairCache::default(),
             rcs: Rcs::zeros(0),
             rcs_ws: RcsWorkspace::default(),
@@ -441,6 +513,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             }
         };
         self.frames.get_mut(&t).unwrap().set_linearized();
+        let mut form = form;
+        if let PriorForm::Sqrt { j, r } = &mut form {
+            // room for a prior over the whole window (the marginalization swaps it with the
+            // spare, reserved alike)
+            let n = self.window_dims();
+            sqrt::util::reserve_with_headroom(j, n, n);
+            r.reserve(n);
+        }
         self.prior = Some(Prior {
             form,
             frames: vec![(t, dim)],
@@ -618,6 +698,12 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
 
     /// The largest landmark block the window can hold: one observation per frame and camera
     /// (the window holds at most `max_states + max_kfs + 1` frames).
+    /// Columns of a state vector over the whole window (every frame full, one more being
+    /// added): a bound on the prior's size.
+    fn window_dims(&self) -> usize {
+        (self.cfg.max_states + self.cfg.max_kfs + 2) * FULL_DIM
+    }
+
     fn max_block_size(&self) -> (usize, usize) {
         let frames = self.cfg.max_states + self.cfg.max_kfs + 1;
         (frames * self.rig.cams.len(), frames)
@@ -640,8 +726,13 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.block_ids.extend(self.landmarks.keys().copied());
         let nb = self.block_ids.len();
         if self.blocks.len() < nb {
+            // with headroom: a window holding more landmarks than any before is rare once
+            // it has filled
             let (obs, poses) = self.max_block_size();
-            self.blocks.resize_with(nb, || {
+            let n = nb + nb / 2;
+            self.block_ok.reserve(n);
+            self.block_cost.reserve(n);
+            self.blocks.resize_with(n, || {
                 let mut b = B::default();
                 b.block_mut().reserve(obs, poses);
                 b
@@ -768,8 +859,9 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let nb = self.block_ids.len();
         let par = Par::rayon(self.cfg.threads.max(1));
         if self.addjr_cols < n {
-            self.addjr_cols = n;
-            self.addjr_buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(n));
+            // with headroom, as the RCS's own buffers (`sqrt::util::resize_zeroed`)
+            self.addjr_cols = n + n / 2;
+            self.addjr_buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(self.addjr_cols));
         }
         // keep only successfully factored blocks, compacted to the front in id order
         let mut k = 0;
@@ -1306,9 +1398,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         for id in lm_marg.iter() {
             let l = &self.landmarks[id];
             if blocks.len() == n_blocks {
-                let mut b = B::default();
-                b.block_mut().reserve(max_obs, max_poses);
-                blocks.push(b);
+                // twice as many as needed so far, so that later steps rarely need more
+                let more = blocks.len().max(16);
+                blocks.reserve(more);
+                for _ in 0..more {
+                    let mut b = B::default();
+                    b.block_mut().reserve(max_obs, max_poses);
+                    blocks.push(b);
+                }
             }
             let b = &mut blocks[n_blocks];
             if fill_block(b, l, order, &self.pairs, &self.rig, &w, sc).is_some() {
@@ -1399,7 +1496,11 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         match self.cfg.marg {
             MargKind::Sqrt => {
                 if qr_cap.0 < m || qr_cap.1 < n_all + 1 {
-                    *qr_cap = (m.next_multiple_of(32), (n_all + 1).next_multiple_of(16));
+                    // headroom: the number of rows varies with the landmarks marginalized
+                    *qr_cap = (
+                        (m + m / 2).next_multiple_of(32),
+                        (n_all + 1).next_multiple_of(16),
+                    );
                     *qr_buf = MemBuffer::new(sqrt::marg::flat_qr_marginalize_scratch::<S>(
                         qr_cap.0, qr_cap.1,
                     ));

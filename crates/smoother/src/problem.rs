@@ -428,6 +428,18 @@ impl<S: SqrtScalar> Default for Scratch<S> {
     }
 }
 
+impl<S: SqrtScalar> Scratch<S> {
+    /// Scratch reserved for landmarks of up to `n_obs` observations (the window's frames
+    /// times the cameras), so that no landmark of the window grows it.
+    pub fn with_capacity(n_obs: usize) -> Self {
+        let mut s = Self::default();
+        s.rows.reserve(n_obs);
+        s.times.reserve(n_obs + 1);
+        s.offsets.reserve(n_obs + 1);
+        s
+    }
+}
+
 /// The marginalization prior in one of its two forms, over the leading columns of the order.
 #[derive(Clone, Debug)]
 pub enum PriorForm<S: SqrtScalar> {

@@ -337,6 +337,11 @@ impl<K: Ord + Copy, V> std::ops::Index<&K> for SortedMap<K, V> {
 /// The window's frames by time stamp.
 pub type Frames<S> = SortedMap<i64, Frame<S>>;
 
+/// Observation vectors the pool's free list holds before it grows.
+pub const POOL_FREE: usize = 4096;
+/// Observation vectors a new pool has ready.
+pub const POOL_FILLED: usize = 1024;
+
 /// A pool of observation vectors (capacity for a whole window's observations of one landmark),
 /// recycled from dropped tracks and landmarks so new ones allocate nothing once warm.
 #[derive(Debug, Default)]
@@ -346,12 +351,13 @@ pub struct ObsPool<S: SqrtScalar> {
 }
 
 impl<S: SqrtScalar> ObsPool<S> {
-    /// A pool whose vectors hold `cap` observations.
+    /// A pool whose vectors hold `cap` observations, [`POOL_FILLED`] of them made now (the
+    /// tracks and landmarks alive at once on the simulated and rendered sequences stay below
+    /// that), with room for [`POOL_FREE`] returned ones before the free list grows.
     pub fn new(cap: usize) -> Self {
-        Self {
-            free: Vec::new(),
-            cap,
-        }
+        let mut free = Vec::with_capacity(POOL_FREE);
+        free.extend((0..POOL_FILLED).map(|_| Vec::with_capacity(cap)));
+        Self { free, cap }
     }
     /// An empty vector.
     pub fn take(&mut self) -> Vec<Obs<S>> {

@@ -216,11 +216,15 @@ pub fn flat_qr_marginalize_into<S: SqrtScalar>(
     let n = a.ncols() - 1;
     let n_marg = n_marg.min(n);
     let (rows, cols) = (info.rank - info.marg_rank, n - n_marg);
+    crate::util::reserve_with_headroom(&mut prior.j, rows, cols);
     prior.j.resize_with(rows, cols, |_, _| zero());
     prior
         .j
         .copy_from(a.rb().get(info.marg_rank..info.rank, n_marg..n));
     prior.r.clear();
+    if rows > prior.r.capacity() {
+        prior.r.reserve(rows + rows / 2);
+    }
     prior
         .r
         .extend(a.rb().col(n).get(info.marg_rank..info.rank).iter().copied());

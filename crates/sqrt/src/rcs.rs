@@ -23,6 +23,12 @@ pub const RCS_CHUNKS: usize = 4;
 /// Cholesky (measured in `benches/benches/sqrt_smoother.rs`, see the crossover rows there).
 pub const LDLT_FAER_MIN_COLS: usize = 40;
 
+/// Row stride a block's local system reserves at least (12 poses: 72 pose columns and the
+/// landmark's, aligned).
+const LOCAL_STRIDE: usize = 80;
+/// Entries a block's local system reserves at least: 72 pose rows of [`LOCAL_STRIDE`].
+const LOCAL_RESERVE: usize = 72 * LOCAL_STRIDE;
+
 /// A block's dense local system over its `p = 6k` pose columns: the lower triangle of `H`
 /// row-major (`h[i·ld + j]`, `j ≤ i`) and `b`. Reused across blocks and frames.
 #[derive(Clone, Debug, Default)]
@@ -59,9 +65,18 @@ impl<S: SqrtScalar> RcsBlock<S> for LandmarkBlock<S> {
         }
         let (st, p, rc) = (self.stride(), self.n_pose_cols(), self.r_col());
         if out.h.len() < p * st {
+            if p * st > out.h.capacity() {
+                // room for 12 poses at least (or twice this size), so that a landmark seen by
+                // more poses than any before does not reallocate once the window has filled
+                let cap = (2 * p * st).max(LOCAL_RESERVE);
+                out.h.reserve(cap - out.h.len());
+            }
             out.h.resize(p * st, zero());
         }
         if out.b.len() < st {
+            if st > out.b.capacity() {
+                out.b.reserve((2 * st).max(LOCAL_STRIDE) - out.b.len());
+            }
             out.b.resize(st, zero());
         }
         out.ld = st;
@@ -500,14 +515,16 @@ pub fn solve_damped_with<S: SqrtScalar>(
             crate::util::resize_zeroed(&mut ws.faer_a, n, n);
         }
         if ws.faer_cap < n {
-            // the solve's scratch is far smaller than the factorization's
+            // the solve's scratch is far smaller than the factorization's; with headroom, as
+            // the matrix's (`resize_zeroed`)
+            let cap = n + n / 2;
             let req = faer::linalg::cholesky::ldlt::factor::cholesky_in_place_scratch::<S>(
-                n,
+                cap,
                 Par::Seq,
                 Default::default(),
             );
             ws.faer_buf = MemBuffer::new(req);
-            ws.faer_cap = n;
+            ws.faer_cap = cap;
         }
         let mut a = ws.faer_a.as_mut();
         for c in 0..n {

@@ -8,12 +8,27 @@ use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-/// Resizes `m` to `nrows × ncols` and zeroes it, re-allocating only when the capacity is
-/// exceeded (then with headroom), so a window whose size varies frame to frame settles on
-/// buffers it reuses.
-pub fn resize_zeroed<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols: usize) {
+/// Makes room in `m` for `nrows × ncols`, re-allocating only when the capacity is exceeded,
+/// and then with headroom: past its row capacity to half as many rows and columns again (so
+/// a size that peaks later than the warm-up does not reallocate on whichever frame it
+/// peaks), columns always to a multiple of 16.
+pub fn reserve_with_headroom<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols: usize) {
+    // a column-major `Mat`'s column stride is its row capacity
+    let row_cap = m.col_stride().unsigned_abs();
+    let (rows, cols) = if nrows > row_cap {
+        (nrows + nrows / 2, ncols + ncols / 2)
+    } else {
+        (row_cap, ncols)
+    };
     // a no-op when the capacity suffices
-    m.reserve(nrows.next_multiple_of(16), ncols.next_multiple_of(16));
+    m.reserve(rows.next_multiple_of(16), cols.next_multiple_of(16));
+}
+
+/// Resizes `m` to `nrows × ncols` and zeroes it, re-allocating only when the capacity is
+/// exceeded ([`reserve_with_headroom`]), so a window whose size varies frame to frame settles
+/// on buffers it reuses.
+pub fn resize_zeroed<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols: usize) {
+    reserve_with_headroom(m, nrows, ncols);
     m.resize_with(nrows, ncols, |_, _| zero());
     m.fill(zero());
 }

@@ -347,14 +347,14 @@ mod counting {
 
 /// Allocations per frame of the estimator's numerical path (LM with linearization, RCS,
 /// solve, back-substitution and cost; outlier removal; marginalization) over the frames of a
-/// simulated stereo VIO stream once the window is full, and of the window bookkeeping (IMU
-/// prediction, observations, keyframe and triangulation).
-fn steady_state_allocations<S: SqrtScalar>(marg: MargKind) -> (Vec<usize>, Vec<usize>) {
+/// simulated stereo VIO stream (seed `seed`) once the window is full, and of the window
+/// bookkeeping (IMU prediction, observations, keyframe and triangulation).
+fn steady_state_allocations<S: SqrtScalar>(marg: MargKind, seed: u64) -> (Vec<usize>, Vec<usize>) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("stream");
     let mut sc = sim::SimConfig::new(sim::OutputFormat::Stream);
     sc.duration_s = Some(16.0);
-    sc.seed = 5;
+    sc.seed = seed;
     sim::simulate(&sc, &path, &|_, _| {}).unwrap();
     let ds = datasets::Dataset::open(&path).unwrap();
     let rig = ds.info().rig.clone().unwrap();
@@ -409,12 +409,24 @@ fn steady_state_allocations<S: SqrtScalar>(marg: MargKind) -> (Vec<usize>, Vec<u
     (numeric, bookkeeping)
 }
 
+/// Three seeds: the buffers are reserved for the window's bounds or grow with headroom, so no
+/// steady-state frame reaches a new high-water mark (before, 3 of 8 seeds did on some frame,
+/// and which frame depends on the machine's rounding).
 #[test]
 fn numerical_path_allocates_nothing_once_warm() {
-    for (name, (num, book)) in [
-        ("f32", steady_state_allocations::<f32>(MargKind::Sqrt)),
-        ("f64", steady_state_allocations::<f64>(MargKind::Sqrt)),
-    ] {
+    let runs = [5, 8, 16].into_iter().flat_map(|seed| {
+        [
+            (
+                format!("f32, seed {seed}"),
+                steady_state_allocations::<f32>(MargKind::Sqrt, seed),
+            ),
+            (
+                format!("f64, seed {seed}"),
+                steady_state_allocations::<f64>(MargKind::Sqrt, seed),
+            ),
+        ]
+    });
+    for (name, (num, book)) in runs {
         assert!(num.len() > 30, "{name}: {} steady frames", num.len());
         let total: usize = num.iter().sum();
         let frames_alloc = num.iter().filter(|&&a| a > 0).count();
