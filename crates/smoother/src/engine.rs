@@ -193,11 +193,11 @@ const MARG_BLOCKS: usize = 64;
 
 impl<S: SqrtScalar, B: LandmarkLinearization<S>> MargBuffers<S, B> {
     /// Buffers reserved for a window of at most `frames` frames of `cams` cameras: the frame
-    /// and column lists to their bounds, the landmark list for [`MARG_LANDMARKS`], and
-    /// [`MARG_BLOCKS`] landmark blocks of the largest size. The stacked rows and the QR
-    /// workspace grow with headroom. A buffer left to grow to its high-water mark allocates on
-    /// whichever frame first needs more, and which frame that is depends on the machine's
-    /// rounding.
+    /// and column lists and the spare prior to their bounds, the landmark list for
+    /// [`MARG_LANDMARKS`], [`MARG_BLOCKS`] landmark blocks of the largest size, and the
+    /// stacked rows with the flat QR's workspace for [`MARG_ROWS`] (beyond, they grow with
+    /// headroom). A buffer left to grow to its high-water mark allocates on whichever frame
+    /// first needs more, and which frame that is depends on the machine's rounding.
     fn reserved(frames: usize, cams: usize) -> Self {
         let mut b = Self {
             blocks: (0..MARG_BLOCKS)
@@ -696,14 +696,14 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.diag.count("landmarks_created", made);
     }
 
-    /// The largest landmark block the window can hold: one observation per frame and camera
-    /// (the window holds at most `max_states + max_kfs + 1` frames).
     /// Columns of a state vector over the whole window (every frame full, one more being
     /// added): a bound on the prior's size.
     fn window_dims(&self) -> usize {
         (self.cfg.max_states + self.cfg.max_kfs + 2) * FULL_DIM
     }
 
+    /// The largest landmark block the window can hold: one observation per frame and camera
+    /// (the window holds at most `max_states + max_kfs + 1` frames).
     fn max_block_size(&self) -> (usize, usize) {
         let frames = self.cfg.max_states + self.cfg.max_kfs + 1;
         (frames * self.rig.cams.len(), frames)
