@@ -128,6 +128,8 @@ struct Work<S: SqrtScalar> {
     empty: Vec<u64>,
     /// Observation vectors of finished tracks, reused by new ones.
     pool: Vec<Vec<Obs>>,
+    /// The most observations a track holds (one per clone and camera): new vectors' capacity.
+    track_cap: usize,
     /// One feature's whitened `[H_x | H_f | r]`, and a copy for SLAM initialization's χ².
     hx: Mat<S>,
     hf: Mat<S>,
@@ -166,6 +168,7 @@ impl<S: SqrtScalar> Default for Work<S> {
             drop: Vec::new(),
             empty: Vec::new(),
             pool: Vec::new(),
+            track_cap: 0,
             hx: Mat::new(),
             hf: Mat::new(),
             r: Col::zeros(0),
@@ -219,10 +222,10 @@ impl<S: SqrtScalar> Work<S> {
         self.hr.truncate(0);
     }
 
-    /// An empty observation vector for a new track, from the pool when it has one; `cap` is
-    /// the most a track holds (one observation per clone and camera).
-    fn track_vec(pool: &mut Vec<Vec<Obs>>, cap: usize) -> Vec<Obs> {
-        pool.pop().unwrap_or_else(|| Vec::with_capacity(cap))
+    /// An empty observation vector for a new track, from the pool when it has one.
+    fn track_vec(&mut self) -> Vec<Obs> {
+        let cap = self.track_cap;
+        self.pool.pop().unwrap_or_else(|| Vec::with_capacity(cap))
     }
 
     /// Returns a finished track's observation vector to the pool (capacity kept).
@@ -380,6 +383,7 @@ impl<S: SqrtScalar> Filter<S> {
         // otherwise reach their high-water mark at some frame long after the start
         let nt = cfg.reserve_tracks;
         let track_cap = nc * (cfg.max_clones + 1);
+        work.track_cap = track_cap;
         work.pool = (0..nt).map(|_| Vec::with_capacity(track_cap)).collect();
         work.pool.reserve(nt);
         work.seen.reserve(nt);
@@ -864,7 +868,6 @@ impl<S: SqrtScalar> Filter<S> {
             .extend(self.slam.iter().enumerate().map(|(j, f)| (f.id, j)));
         w.seen.clear();
         w.slam_obs.clear();
-        let track_cap = self.cams.len() * (self.cfg.max_clones + 1);
         for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
             for o in obs {
                 let ob = Obs {
@@ -878,7 +881,7 @@ impl<S: SqrtScalar> Filter<S> {
                 } else {
                     self.tracks
                         .entry(o.id)
-                        .or_insert_with(|| Work::<S>::track_vec(&mut w.pool, track_cap))
+                        .or_insert_with(|| w.track_vec())
                         .push(ob);
                 }
             }
@@ -1268,14 +1271,10 @@ impl<S: SqrtScalar> Backend<S> for Filter<S> {
             self.diag.push_event(init.how);
             // first clone without propagation
             self.propagate_and_clone(t_imu)?;
-            let track_cap = self.cams.len() * (self.cfg.max_clones + 1);
-            let pool = &mut self.work.pool;
+            let w = &mut self.work;
             for (ci, obs) in frame.cams.iter().enumerate().take(self.cams.len()) {
                 for o in obs {
-                    let track = self
-                        .tracks
-                        .entry(o.id)
-                        .or_insert_with(|| Work::<S>::track_vec(pool, track_cap));
+                    let track = self.tracks.entry(o.id).or_insert_with(|| w.track_vec());
                     track.push(Obs {
                         t_ns: t_imu,
                         cam: ci,

@@ -191,6 +191,18 @@ const MARG_ROWS: usize = 1024;
 /// marginalize up to ~32 landmarks at once; beyond, the blocks double).
 const MARG_BLOCKS: usize = 64;
 
+/// Frames the window holds at most: `max_states + max_kfs`, and the one being added.
+fn window_frames(cfg: &SmootherConfig) -> usize {
+    cfg.max_states + cfg.max_kfs + 1
+}
+
+/// A landmark block with room for `obs` observations of `poses` poses.
+fn reserved_block<S: SqrtScalar, B: LandmarkLinearization<S>>(obs: usize, poses: usize) -> B {
+    let mut b = B::default();
+    b.block_mut().reserve(obs, poses);
+    b
+}
+
 impl<S: SqrtScalar, B: LandmarkLinearization<S>> MargBuffers<S, B> {
     /// Buffers reserved for a window of at most `frames` frames of `cams` cameras: the frame
     /// and column lists and the spare prior to their bounds, the landmark list for
@@ -201,11 +213,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> MargBuffers<S, B> {
     fn reserved(frames: usize, cams: usize) -> Self {
         let mut b = Self {
             blocks: (0..MARG_BLOCKS)
-                .map(|_| {
-                    let mut l = B::default();
-                    l.block_mut().reserve(frames * cams, frames);
-                    l
-                })
+                .map(|_| reserved_block(frames * cams, frames))
                 .collect(),
             ..Self::default()
         };
@@ -262,8 +270,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             t_i_c: rig.t_i_c.iter().map(|t| t.cast()).collect(),
             gravity: imu::gravity_w::<f64>().norm(),
         });
-        // as `max_block_size`: the window's frames and the one being added
-        let (window_frames, n_cams) = (cfg.max_states + cfg.max_kfs + 1, rig.cams.len());
+        let (window_frames, n_cams) = (window_frames(&cfg), rig.cams.len());
         let pool = (cfg.threads > 1).then(|| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(cfg.threads)
@@ -272,7 +279,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         });
         let nscratch = cfg.threads.max(1);
         // one observation per frame and camera (one spare frame)
-        let obs_cap = (cfg.max_states + cfg.max_kfs + 2) * rig.cams.len();
+        let obs_cap = (window_frames + 1) * n_cams;
         Self {
             full_dim: if vo { POSE_DIM } else { FULL_DIM },
             cfg,
@@ -699,13 +706,13 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
     /// Columns of a state vector over the whole window (every frame full, one more being
     /// added): a bound on the prior's size.
     fn window_dims(&self) -> usize {
-        (self.cfg.max_states + self.cfg.max_kfs + 2) * FULL_DIM
+        (window_frames(&self.cfg) + 1) * FULL_DIM
     }
 
     /// The largest landmark block the window can hold: one observation per frame and camera
     /// (the window holds at most `max_states + max_kfs + 1` frames).
     fn max_block_size(&self) -> (usize, usize) {
-        let frames = self.cfg.max_states + self.cfg.max_kfs + 1;
+        let frames = window_frames(&self.cfg);
         (frames * self.rig.cams.len(), frames)
     }
 
@@ -732,11 +739,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             let n = nb + nb / 2;
             self.block_ok.reserve(n);
             self.block_cost.reserve(n);
-            self.blocks.resize_with(n, || {
-                let mut b = B::default();
-                b.block_mut().reserve(obs, poses);
-                b
-            });
+            self.blocks.resize_with(n, || reserved_block(obs, poses));
         }
         self.block_ok.clear();
         self.block_ok.resize(nb, false);
@@ -1400,12 +1403,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             if blocks.len() == n_blocks {
                 // twice as many as needed so far, so that later steps rarely need more
                 let more = blocks.len().max(16);
-                blocks.reserve(more);
-                for _ in 0..more {
-                    let mut b = B::default();
-                    b.block_mut().reserve(max_obs, max_poses);
-                    blocks.push(b);
-                }
+                blocks.extend((0..more).map(|_| reserved_block(max_obs, max_poses)));
             }
             let b = &mut blocks[n_blocks];
             if fill_block(b, l, order, &self.pairs, &self.rig, &w, sc).is_some() {

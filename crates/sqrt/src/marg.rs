@@ -222,9 +222,7 @@ pub fn flat_qr_marginalize_into<S: SqrtScalar>(
         .j
         .copy_from(a.rb().get(info.marg_rank..info.rank, n_marg..n));
     prior.r.clear();
-    if rows > prior.r.capacity() {
-        prior.r.reserve(rows + rows / 2);
-    }
+    crate::util::reserve_vec_with_headroom(&mut prior.r, rows, 0);
     prior
         .r
         .extend(a.rb().col(n).get(info.marg_rank..info.rank).iter().copied());

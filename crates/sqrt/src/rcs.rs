@@ -65,18 +65,13 @@ impl<S: SqrtScalar> RcsBlock<S> for LandmarkBlock<S> {
         }
         let (st, p, rc) = (self.stride(), self.n_pose_cols(), self.r_col());
         if out.h.len() < p * st {
-            if p * st > out.h.capacity() {
-                // room for 12 poses at least (or twice this size), so that a landmark seen by
-                // more poses than any before does not reallocate once the window has filled
-                let cap = (2 * p * st).max(LOCAL_RESERVE);
-                out.h.reserve(cap - out.h.len());
-            }
+            // room for 12 poses at least, so that a landmark seen by more poses than any
+            // before does not reallocate once the window has filled
+            crate::util::reserve_vec_with_headroom(&mut out.h, p * st, LOCAL_RESERVE);
             out.h.resize(p * st, zero());
         }
         if out.b.len() < st {
-            if st > out.b.capacity() {
-                out.b.reserve((2 * st).max(LOCAL_STRIDE) - out.b.len());
-            }
+            crate::util::reserve_vec_with_headroom(&mut out.b, st, LOCAL_STRIDE);
             out.b.resize(st, zero());
         }
         out.ld = st;

@@ -24,6 +24,15 @@ pub fn reserve_with_headroom<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols:
     m.reserve(rows.next_multiple_of(16), cols.next_multiple_of(16));
 }
 
+/// Makes room in `v` for `n` elements, re-allocating only when its capacity is short, and
+/// then for half as many again (at least `min`): the `Vec` counterpart of
+/// [`reserve_with_headroom`].
+pub fn reserve_vec_with_headroom<T>(v: &mut Vec<T>, n: usize, min: usize) {
+    if n > v.capacity() {
+        v.reserve((n + n / 2).max(min) - v.len());
+    }
+}
+
 /// Resizes `m` to `nrows × ncols` and zeroes it, re-allocating only when the capacity is
 /// exceeded ([`reserve_with_headroom`]), so a window whose size varies frame to frame settles
 /// on buffers it reuses.
