@@ -42,7 +42,7 @@ use std::time::Instant;
 
 pub use fast::Fast;
 pub use image::{ImageF32, Pyramid, Sample};
-pub use patch::{Layout, Pattern, TrackParams, track, track_fb, track_fb_layout};
+pub use patch::{Layout, Pattern, TrackParams, prefetch_patch, track, track_fb, track_fb_layout};
 
 /// Front-end parameters (JSON/YAML via serde; every field has a default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -351,6 +351,35 @@ fn run<T: Send, F: Fn(&mut T) + Sync + Send>(parallel: bool, items: &mut [T], f:
     }
 }
 
+/// Pyramid levels whose memory a job hints (the coarser ones stay in cache).
+const PREFETCH_LEVELS: usize = 1;
+
+/// Jobs ahead whose memory [`run_prefetched`] hints.
+const PREFETCH_AHEAD: usize = 2;
+
+/// [`run`], hinting the memory of the job [`PREFETCH_AHEAD`] ahead (`ahead`) before each one
+/// runs; in parallel each worker takes contiguous chunks and hints within its own.
+fn run_prefetched<T: Send + Sync, A: Fn(&T) + Sync + Send, F: Fn(&mut T) + Sync + Send>(
+    parallel: bool,
+    items: &mut [T],
+    ahead: A,
+    f: F,
+) {
+    let seq = |items: &mut [T]| {
+        for i in 0..items.len() {
+            if let Some(next) = items.get(i + PREFETCH_AHEAD) {
+                ahead(next);
+            }
+            f(&mut items[i]);
+        }
+    };
+    if parallel && items.len() > 8 {
+        items.par_chunks_mut(8).for_each(seq);
+    } else {
+        seq(items);
+    }
+}
+
 /// `|f0ᵀ E fc|` of unit bearings (`f0` the cam0 bearing), `None` if `pc` does not unproject.
 fn epipolar_residual_f0(
     cam_c: &Camera<f64>,
@@ -627,7 +656,12 @@ impl FrontEnd {
         }
         let (prev, cur, pat, prm) = (&self.prev, &self.cur, &self.layout, &self.params);
         let (corr, adaptive) = (&self.corr, self.cfg.adaptive_levels);
-        run(self.cfg.parallel, &mut self.jobs, |j| {
+        let ahead = |j: &Job| {
+            let c = j.cam as usize;
+            prefetch_patch(&prev[c], j.p_old, PREFETCH_LEVELS);
+            prefetch_patch(&cur[c], j.guess, PREFETCH_LEVELS);
+        };
+        run_prefetched(self.cfg.parallel, &mut self.jobs, ahead, |j| {
             let c = j.cam as usize;
             // the levels the last prediction error needs, then all of them if that fails
             let top = if adaptive {

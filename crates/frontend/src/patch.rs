@@ -698,6 +698,43 @@ fn track_impl(
     Some(t)
 }
 
+/// Asks the cache for the pixels a track around `p` (level-0 px) reads on the finest
+/// `levels + 1` levels of `pyr`: the patch's rows with a few pixels' slack. A track is bound by
+/// the latency of these loads (a 752-px f32 row is 3 kB, so every patch row is its own cache
+/// line), and hinting the next job's while this one runs hides it. A hint only: the results do
+/// not change.
+#[inline]
+pub fn prefetch_patch(pyr: &Pyramid, p: [f32; 2], levels: usize) {
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (pyr, p, levels);
+    #[cfg(target_arch = "x86_64")]
+    for (l, img) in pyr.levels.iter().enumerate().take(levels + 1) {
+        let s = 1.0 / (1u32 << l) as f32;
+        let (x, y) = (p[0] * s, p[1] * s);
+        if !img.contains(x, y, PREFETCH_HALF + 1.0) {
+            continue;
+        }
+        let (x0, y0) = ((x - PREFETCH_HALF) as usize, (y - PREFETCH_HALF) as usize);
+        let rows = 2 * PREFETCH_HALF as usize + 1;
+        for r in y0..y0 + rows {
+            let row = &img.data[r * img.width + x0..];
+            for k in [0, rows - 1] {
+                // SAFETY: a prefetch is a hint that never faults; the address is inside `row`.
+                unsafe {
+                    std::arch::x86_64::_mm_prefetch(
+                        row[k..].as_ptr().cast::<i8>(),
+                        std::arch::x86_64::_MM_HINT_T0,
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Half the side of the square [`prefetch_patch`] hints (px per level): the 8×8 block's 4.5
+/// px and a little motion.
+const PREFETCH_HALF: f32 = 6.0;
+
 /// [`track`] forward, then back from the result (starting at `result − (guess − p_old)`, on
 /// only the coarse levels needed to cover how far the forward track moved from its guess, see
 /// [`BACK_REACH_PX`]; tracking 1.91 → 1.55 ms per bench frame); the track is kept if the round
@@ -824,6 +861,25 @@ mod tests {
     /// The block and shared-weight grid layouts equal per-point bilinear sampling: templates
     /// and aligned positions agree to f32 rounding; Pattern51 takes the block, Pattern52 the
     /// grid and Pattern50 neither.
+    /// The prefetch hint reads no index outside the image, wherever the point is: inside, on
+    /// every border band, outside and not finite (a slice out of range would panic).
+    #[test]
+    fn prefetch_stays_inside_every_level() {
+        for (w, h) in [(40, 30), (41, 17), (15, 15), (3, 3)] {
+            let pyr = Pyramid::from_f32(noise_image(w, h, 7), 3);
+            let mut pts = vec![[f32::NAN, 5.0], [5.0, f32::INFINITY], [-1e9, 1e9]];
+            // quarter-pixel steps land on the band edges exactly
+            for y in -12..=4 * h as i32 + 12 {
+                for x in -12..=4 * w as i32 + 12 {
+                    pts.push([x as f32 * 0.25, y as f32 * 0.25]);
+                }
+            }
+            for p in pts {
+                prefetch_patch(&pyr, p, 3);
+            }
+        }
+    }
+
     #[test]
     fn fast_layouts_equal_per_point_sampling() {
         let img = noise_image(120, 90, 3);
