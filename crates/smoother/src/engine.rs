@@ -196,6 +196,12 @@ fn window_frames(cfg: &SmootherConfig) -> usize {
     cfg.max_states + cfg.max_kfs + 1
 }
 
+/// Columns of a state vector over a window of `frames` frames (every frame full, one more
+/// being added): a bound on the prior's size.
+fn window_dims(frames: usize) -> usize {
+    (frames + 1) * FULL_DIM
+}
+
 /// A landmark block with room for `obs` observations of `poses` poses.
 fn reserved_block<S: SqrtScalar, B: LandmarkLinearization<S>>(obs: usize, poses: usize) -> B {
     let mut b = B::default();
@@ -218,7 +224,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> MargBuffers<S, B> {
             ..Self::default()
         };
         // the lists hold the window's frames, plus one more while a frame is being added
-        let (frames, dims) = (frames + 1, (frames + 1) * FULL_DIM);
+        let (dims, frames) = (window_dims(frames), frames + 1);
         for v in [
             &mut b.full,
             &mut b.marg_all,
@@ -524,7 +530,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         if let PriorForm::Sqrt { j, r } = &mut form {
             // room for a prior over the whole window (the marginalization swaps it with the
             // spare, reserved alike)
-            let n = self.window_dims();
+            let n = window_dims(window_frames(&self.cfg));
             sqrt::util::reserve_with_headroom(j, n, n);
             r.reserve(n);
         }
@@ -703,12 +709,6 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         self.diag.count("landmarks_created", made);
     }
 
-    /// Columns of a state vector over the whole window (every frame full, one more being
-    /// added): a bound on the prior's size.
-    fn window_dims(&self) -> usize {
-        (window_frames(&self.cfg) + 1) * FULL_DIM
-    }
-
     /// The largest landmark block the window can hold: one observation per frame and camera
     /// (the window holds at most `max_states + max_kfs + 1` frames).
     fn max_block_size(&self) -> (usize, usize) {
@@ -736,7 +736,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
             // with headroom: a window holding more landmarks than any before is rare once
             // it has filled
             let (obs, poses) = self.max_block_size();
-            let n = nb + nb / 2;
+            let n = sqrt::util::with_headroom(nb);
             self.block_ok.reserve(n);
             self.block_cost.reserve(n);
             self.blocks.resize_with(n, || reserved_block(obs, poses));
@@ -863,7 +863,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
         let par = Par::rayon(self.cfg.threads.max(1));
         if self.addjr_cols < n {
             // with headroom, as the RCS's own buffers (`sqrt::util::resize_zeroed`)
-            self.addjr_cols = n + n / 2;
+            self.addjr_cols = sqrt::util::with_headroom(n);
             self.addjr_buf = MemBuffer::new(Rcs::<S>::add_jr_scratch(self.addjr_cols));
         }
         // keep only successfully factored blocks, compacted to the front in id order
@@ -1496,7 +1496,7 @@ impl<S: SqrtScalar, B: LandmarkLinearization<S>> Engine<S, B> {
                 if qr_cap.0 < m || qr_cap.1 < n_all + 1 {
                     // headroom: the number of rows varies with the landmarks marginalized
                     *qr_cap = (
-                        (m + m / 2).next_multiple_of(32),
+                        sqrt::util::with_headroom(m).next_multiple_of(32),
                         (n_all + 1).next_multiple_of(16),
                     );
                     *qr_buf = MemBuffer::new(sqrt::marg::flat_qr_marginalize_scratch::<S>(

@@ -512,7 +512,7 @@ pub fn solve_damped_with<S: SqrtScalar>(
         if ws.faer_cap < n {
             // the solve's scratch is far smaller than the factorization's; with headroom, as
             // the matrix's (`resize_zeroed`)
-            let cap = n + n / 2;
+            let cap = crate::util::with_headroom(n);
             let req = faer::linalg::cholesky::ldlt::factor::cholesky_in_place_scratch::<S>(
                 cap,
                 Par::Seq,

@@ -8,6 +8,12 @@ use faer::linalg::matmul::matmul;
 use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
+/// `n` and half as much again: the headroom a buffer that outgrows its capacity is given, so
+/// that a size peaking later than the warm-up does not reallocate on whichever frame it peaks.
+pub fn with_headroom(n: usize) -> usize {
+    n + n / 2
+}
+
 /// Makes room in `m` for `nrows × ncols`, re-allocating only when the capacity is exceeded,
 /// and then with headroom: past its row capacity to half as many rows and columns again (so
 /// a size that peaks later than the warm-up does not reallocate on whichever frame it
@@ -16,7 +22,7 @@ pub fn reserve_with_headroom<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols:
     // a column-major `Mat`'s column stride is its row capacity
     let row_cap = m.col_stride().unsigned_abs();
     let (rows, cols) = if nrows > row_cap {
-        (nrows + nrows / 2, ncols + ncols / 2)
+        (with_headroom(nrows), with_headroom(ncols))
     } else {
         (row_cap, ncols)
     };
@@ -29,7 +35,7 @@ pub fn reserve_with_headroom<S: SqrtScalar>(m: &mut Mat<S>, nrows: usize, ncols:
 /// [`reserve_with_headroom`].
 pub fn reserve_vec_with_headroom<T>(v: &mut Vec<T>, n: usize, min: usize) {
     if n > v.capacity() {
-        v.reserve((n + n / 2).max(min) - v.len());
+        v.reserve(with_headroom(n).max(min) - v.len());
     }
 }
 
