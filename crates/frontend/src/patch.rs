@@ -239,15 +239,17 @@ fn row_lerp(d: &[f32], k: usize, fx: f32) -> ([f32; BLOCK], [f32; BLOCK]) {
     (h, g)
 }
 
-/// Bilinear values of the 8×8 block at `b` (see [`block_base`]), the same arithmetic as
+/// Side of the pixel square under a block (its bilinear corners).
+const SPAN: usize = BLOCK + 1;
+
+/// Bilinear values of the 8×8 block whose top-left pixel is index `k` of `d` (rows `stride`
+/// apart; see [`block_base`]), at fractions `fx`, `fy`: the same arithmetic as
 /// [`ImageF32::interp`] per pixel.
 #[inline(always)]
-fn sample_block(img: &ImageF32, b: [f32; 2], out: &mut [f32; SLOTS]) {
-    let (k, fx, fy) = block_base(img, b);
-    let w = img.width;
-    let (mut top, _) = row_lerp(&img.data, k, fx);
+fn sample_block_in(d: &[f32], k: usize, stride: usize, fx: f32, fy: f32, out: &mut [f32; SLOTS]) {
+    let (mut top, _) = row_lerp(d, k, fx);
     for (r, o) in out.chunks_exact_mut(BLOCK).enumerate() {
-        let (bot, _) = row_lerp(&img.data, k + (r + 1) * w, fx);
+        let (bot, _) = row_lerp(d, k + (r + 1) * stride, fx);
         for x in 0..BLOCK {
             o[x] = top[x] + fy * (bot[x] - top[x]);
         }
@@ -265,10 +267,25 @@ fn sample_block_grad(
     gy: &mut [f32; SLOTS],
 ) {
     let (k, fx, fy) = block_base(img, b);
-    let w = img.width;
-    let (mut top, mut gt) = row_lerp(&img.data, k, fx);
+    sample_block_grad_in(&img.data, k, img.width, fx, fy, v, gx, gy);
+}
+
+/// [`sample_block_grad`] on rows `stride` apart from index `k` of `d`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn sample_block_grad_in(
+    d: &[f32],
+    k: usize,
+    stride: usize,
+    fx: f32,
+    fy: f32,
+    v: &mut [f32; SLOTS],
+    gx: &mut [f32; SLOTS],
+    gy: &mut [f32; SLOTS],
+) {
+    let (mut top, mut gt) = row_lerp(d, k, fx);
     for r in 0..BLOCK {
-        let (bot, gb) = row_lerp(&img.data, k + (r + 1) * w, fx);
+        let (bot, gb) = row_lerp(d, k + (r + 1) * stride, fx);
         let s = r * BLOCK;
         for x in 0..BLOCK {
             v[s + x] = top[x] + fy * (bot[x] - top[x]);
@@ -279,6 +296,51 @@ fn sample_block_grad(
     }
 }
 
+/// A block that overhangs the image border (near the edges of the coarse levels, where the
+/// disc test fails for a third of the points): its `SPAN`×`SPAN` pixels from the floor of `b`
+/// copied into `buf`, each read clamped into the image, and the fractions. Clamped pixels lie
+/// only under slots that fail the per-point test `contains(x, y, BORDER)` (a slot inside keeps
+/// its four bilinear corners in the image), which the caller masks out; the others then get
+/// the values the whole-image block would.
+#[inline(always)]
+fn gather_block(img: &ImageF32, b: [f32; 2], buf: &mut [f32; SPAN * SPAN]) -> (f32, f32) {
+    let (fx0, fy0) = (b[0].floor(), b[1].floor());
+    let (ix, iy) = (fx0 as isize, fy0 as isize);
+    let (w, h) = (img.width as isize, img.height as isize);
+    for (r, dst) in buf.chunks_exact_mut(SPAN).enumerate() {
+        let y = (iy + r as isize).clamp(0, h - 1) as usize;
+        let row = &img.data[y * img.width..(y + 1) * img.width];
+        if ix >= 0 && ix + SPAN as isize <= w {
+            dst.copy_from_slice(&row[ix as usize..ix as usize + SPAN]);
+        } else {
+            for (c, d) in dst.iter_mut().enumerate() {
+                *d = row[(ix + c as isize).clamp(0, w - 1) as usize];
+            }
+        }
+    }
+    (b[0] - fx0, b[1] - fy0)
+}
+
+/// 1.0 for the slots whose point `p + q` passes the per-point border test (and `valid`), else
+/// 0.0; returns their number. The arithmetic of the per-point paths (`x = q + p`).
+#[inline(always)]
+fn border_mask(
+    img: &ImageF32,
+    lay: &Layout,
+    p: [f32; 2],
+    valid: &[f32; SLOTS],
+    ok: &mut [f32; SLOTS],
+) -> usize {
+    let mut nv = 0;
+    for k in 0..SLOTS {
+        let (x, y) = (lay.q[k][0] + p[0], lay.q[k][1] + p[1]);
+        let inside = valid[k] != 0.0 && img.contains(x, y, BORDER);
+        ok[k] = if inside { 1.0 } else { 0.0 };
+        nv += inside as usize;
+    }
+    nv
+}
+
 /// A patch template on one level: normalized intensities and `H⁻¹Jᵀ` per slot (zero in the
 /// slots that take no part).
 struct Template {
@@ -287,8 +349,10 @@ struct Template {
     /// 1.0 for the pattern points inside the image (the others take no part), else 0.0.
     valid: [f32; SLOTS],
     d: [f32; SLOTS],
-    /// `H⁻¹Jᵀ`, one row per parameter (tx, ty, θ).
+    /// `H⁻¹Jᵀ`, one row per parameter (tx, ty, θ); the θ row is zero without rotation.
     hj: [[f32; SLOTS]; 3],
+    /// Whether θ is estimated.
+    rotation: bool,
 }
 
 impl Template {
@@ -310,6 +374,7 @@ impl Template {
             valid: [0.0; SLOTS],
             d: [0.0; SLOTS],
             hj: [[0.0; SLOTS]; 3],
+            rotation,
         };
         let mut v = [0.0f32; SLOTS];
         let mut gx = [0.0f32; SLOTS];
@@ -332,6 +397,19 @@ impl Template {
             }
             t.valid = lay.mask;
             nv = lay.npat;
+        } else if lay.block {
+            // the block overhangs the border: masked per slot
+            let mut buf = [0.0f32; SPAN * SPAN];
+            let b = [p[0] + lay.q[0][0], p[1] + lay.q[0][1]];
+            let (fx, fy) = gather_block(img, b, &mut buf);
+            sample_block_grad_in(&buf, 0, SPAN, fx, fy, &mut v, &mut gx, &mut gy);
+            nv = border_mask(img, lay, p, &lay.mask, &mut t.valid);
+            for k in 0..SLOTS {
+                let m = t.valid[k];
+                v[k] *= m;
+                gx[k] *= m;
+                gy[k] *= m;
+            }
         } else if let (Some(g), true) = (grid, full) {
             let (x, y) = (p[0] + lay.q[0][0], p[1] + lay.q[0][1]);
             let (ix, iy) = (x.floor(), y.floor());
@@ -370,15 +448,7 @@ impl Template {
             }
             nv = cnt;
         }
-        // ∂I/∂ξ for ξ = (tx, ty, θ): g · (1, 0), g · (0, 1), g · (−q_y, q_x).
-        let mut jr = [0.0f32; SLOTS];
-        if rotation {
-            for k in 0..SLOTS {
-                jr[k] = -lay.q[k][1] * gx[k] + lay.q[k][0] * gy[k];
-            }
-        }
         let sum = lanes_sum(&v);
-        let jsum = [lanes_sum(&gx), lanes_sum(&gy), lanes_sum(&jr)];
         let positive = sum > f32::EPSILON * nv as f32 && sum.is_finite();
         if 2 * nv <= lay.npat || !positive {
             return None;
@@ -386,8 +456,40 @@ impl Template {
         t.nv = nv;
         let inv_s = 1.0 / sum;
         let scale = nv as f32 * inv_s;
-        // Slots that take no part hold zeros and stay zero.
         let [j0, j1, j2] = &mut t.hj;
+        if !rotation {
+            // Translation only: the θ row stays zero, and θ decoupled (H₂₂ = 1) keeps H
+            // invertible; the same values as the 3-parameter form, without its zero work.
+            let jsum = [lanes_sum(&gx), lanes_sum(&gy)];
+            for k in 0..SLOTS {
+                let ii = v[k] * inv_s;
+                j0[k] = scale * (gx[k] - ii * jsum[0]);
+                j1[k] = scale * (gy[k] - ii * jsum[1]);
+                t.d[k] = v[k] * scale;
+            }
+            let h = [
+                lanes_dot(j0, j0),
+                lanes_dot(j0, j1),
+                0.0,
+                lanes_dot(j1, j1),
+                0.0,
+                1.0,
+            ];
+            let hi = inv3_sym(&h)?;
+            for k in 0..SLOTS {
+                let (a, b) = (j0[k], j1[k]);
+                j0[k] = hi[0] * a + hi[1] * b;
+                j1[k] = hi[1] * a + hi[3] * b;
+            }
+            return Some(t);
+        }
+        // ∂I/∂ξ for ξ = (tx, ty, θ): g · (1, 0), g · (0, 1), g · (−q_y, q_x).
+        let mut jr = [0.0f32; SLOTS];
+        for k in 0..SLOTS {
+            jr[k] = -lay.q[k][1] * gx[k] + lay.q[k][0] * gy[k];
+        }
+        let jsum = [lanes_sum(&gx), lanes_sum(&gy), lanes_sum(&jr)];
+        // Slots that take no part hold zeros and stay zero.
         for k in 0..SLOTS {
             let ii = v[k] * inv_s;
             j0[k] = scale * (gx[k] - ii * jsum[0]);
@@ -396,7 +498,7 @@ impl Template {
             t.d[k] = v[k] * scale;
         }
         // upper triangle: 00 01 02 11 12 22
-        let mut h = [
+        let h = [
             lanes_dot(j0, j0),
             lanes_dot(j0, j1),
             lanes_dot(j0, j2),
@@ -404,10 +506,6 @@ impl Template {
             lanes_dot(j1, j2),
             lanes_dot(j2, j2),
         ];
-        if !rotation {
-            // Translation only: decouple θ (its column is zero) so that H stays invertible.
-            h[5] = 1.0;
-        }
         let hi = inv3_sym(&h)?;
         for k in 0..SLOTS {
             let (a, b, c) = (j0[k], j1[k], j2[k]);
@@ -484,12 +582,143 @@ impl Grid {
     }
 }
 
+/// One iterate from its masked samples `vals` (`ok`: 1.0 where a point takes part, `nv` of
+/// them): their sum, `rᵀr` of the mean-normalized residual `r = (vals·nv/sum − d)·ok`, and the
+/// step `−H⁻¹Jᵀr` (the θ row only with rotation). A sum that is not positive gives values the
+/// caller discards.
+#[inline(always)]
+fn residual_step(
+    vals: &[f32; SLOTS],
+    ok: &[f32; SLOTS],
+    nv: usize,
+    tmpl: &Template,
+) -> (f32, f32, [f32; 3]) {
+    let sum = lanes_sum(vals);
+    let scale = nv as f32 / sum;
+    let mut r = [0.0f32; SLOTS];
+    for k in 0..SLOTS {
+        r[k] = (vals[k] * scale - tmpl.d[k]) * ok[k];
+    }
+    let inc2 = if tmpl.rotation {
+        -lanes_dot(&tmpl.hj[2], &r)
+    } else {
+        0.0
+    };
+    let inc = [
+        -lanes_dot(&tmpl.hj[0], &r),
+        -lanes_dot(&tmpl.hj[1], &r),
+        inc2,
+    ];
+    (sum, lanes_dot(&r, &r), inc)
+}
+
+/// [`residual_step`] of the whole block at pixel index `k` of `d` (rows `stride` apart, bilinear
+/// fractions `f`), sampled with [`sample_block_in`] and masked by the layout's mask. `AVX2`:
+/// the same arithmetic in registers ([`block_step_avx2`]; callers compiled for AVX2 only).
+#[inline(always)]
+fn block_step<const AVX2: bool>(
+    d: &[f32],
+    k: usize,
+    stride: usize,
+    f: [f32; 2],
+    lay: &Layout,
+    tmpl: &Template,
+) -> (f32, f32, [f32; 3]) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: AVX2 = true only in code compiled for AVX2 (track_avx2, track_fb_avx2),
+        // which runs after the CPU was found to have it.
+        return unsafe { block_step_avx2(d, k, stride, f, lay, tmpl) };
+    }
+    let mut vals = [0.0f32; SLOTS];
+    sample_block_in(d, k, stride, f[0], f[1], &mut vals);
+    for (v, m) in vals.iter_mut().zip(&lay.mask) {
+        *v *= m;
+    }
+    residual_step(&vals, &lay.mask, lay.npat, tmpl)
+}
+
+/// [`block_step`] in AVX2 registers, one block row per vector: every lane does the portable
+/// form's operations in its order (no fused multiply-add; sums down the rows, then the lanes
+/// as [`reduce8`] pairs them), so the results are the same bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn block_step_avx2(
+    d: &[f32],
+    k: usize,
+    stride: usize,
+    f: [f32; 2],
+    lay: &Layout,
+    tmpl: &Template,
+) -> (f32, f32, [f32; 3]) {
+    use std::arch::x86_64::*;
+    // Row r's nine pixels are d[k + r·stride ..][..9] for r in 0..=8.
+    let rows = &d[k..k + BLOCK * stride + SPAN];
+    let row = |r: usize| -> &[f32] { &rows[r * stride..r * stride + SPAN] };
+    let (vfx, vfy) = (_mm256_set1_ps(f[0]), _mm256_set1_ps(f[1]));
+    // (row_lerp) h = r[x] + fx·(r[x+1] − r[x])
+    let lerp = |r: &[f32]| {
+        // SAFETY: r holds 9 values, so both 8-wide loads are in bounds.
+        let (a, b) = unsafe {
+            (
+                _mm256_loadu_ps(r.as_ptr()),
+                _mm256_loadu_ps(r.as_ptr().add(1)),
+            )
+        };
+        _mm256_add_ps(a, _mm256_mul_ps(vfx, _mm256_sub_ps(b, a)))
+    };
+    let lane = |a: &[f32; SLOTS], r: usize| {
+        // SAFETY: r < 8, so the 8 values from r·8 are inside the 64.
+        unsafe { _mm256_loadu_ps(a.as_ptr().add(r * BLOCK)) }
+    };
+    let reduce = |v: __m256| {
+        // ((l0+l1)+(l2+l3)) + ((l4+l5)+(l6+l7)), as reduce8
+        let h = _mm256_hadd_ps(v, v);
+        let h = _mm256_hadd_ps(h, h);
+        _mm_cvtss_f32(_mm_add_ss(
+            _mm256_castps256_ps128(h),
+            _mm256_extractf128_ps::<1>(h),
+        ))
+    };
+    let mut v = [_mm256_setzero_ps(); BLOCK];
+    let mut acc = _mm256_setzero_ps();
+    let mut top = lerp(row(0));
+    for (r, vr) in v.iter_mut().enumerate() {
+        let bot = lerp(row(r + 1));
+        let o = _mm256_add_ps(top, _mm256_mul_ps(vfy, _mm256_sub_ps(bot, top)));
+        *vr = _mm256_mul_ps(o, lane(&lay.mask, r));
+        acc = _mm256_add_ps(acc, *vr);
+        top = bot;
+    }
+    let sum = reduce(acc);
+    let scale = _mm256_set1_ps(lay.npat as f32 / sum);
+    let [h0, h1, h2] = &tmpl.hj;
+    let (mut rr, mut i0, mut i1, mut i2) = (
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+    );
+    for (r, vr) in v.iter().enumerate() {
+        let e = _mm256_sub_ps(_mm256_mul_ps(*vr, scale), lane(&tmpl.d, r));
+        let e = _mm256_mul_ps(e, lane(&lay.mask, r));
+        rr = _mm256_add_ps(rr, _mm256_mul_ps(e, e));
+        i0 = _mm256_add_ps(i0, _mm256_mul_ps(lane(h0, r), e));
+        i1 = _mm256_add_ps(i1, _mm256_mul_ps(lane(h1, r), e));
+        if tmpl.rotation {
+            i2 = _mm256_add_ps(i2, _mm256_mul_ps(lane(h2, r), e));
+        }
+    }
+    let inc2 = if tmpl.rotation { -reduce(i2) } else { 0.0 };
+    (sum, reduce(rr), [-reduce(i0), -reduce(i1), inc2])
+}
+
 /// Aligns `tmpl` (on the old image, at the layout's offsets) into `img`, refining the warp
 /// (`t`: position, `cs`: cos/sin of the rotation) by up to `max_iterations` Gauss–Newton steps
 /// and keeping the iterate with the smallest mean squared residual (inverse-compositional steps
 /// are not guaranteed to descend). `false` if tracking failed.
 #[inline(always)]
-fn align_level(
+fn align_level<const AVX2: bool>(
     img: &ImageF32,
     tmpl: &Template,
     lay: &Layout,
@@ -509,50 +738,60 @@ fn align_level(
         // When the whole disc is inside, no point needs a bounds test.
         let inside = complete && img.contains(t[0], t[1], BORDER + lay.radius);
         let upright = *cs == [1.0, 0.0];
+        let (sum, r2, inc);
         if inside && upright && lay.block {
             // translation only (the coarse levels, or no rotation): the block, row-wise
-            sample_block(img, [t[0] + lay.q[0][0], t[1] + lay.q[0][1]], &mut vals);
-            for (v, m) in vals.iter_mut().zip(&lay.mask) {
-                *v *= m;
-            }
-            if it == 0 {
-                ok = lay.mask;
-            }
+            let (k, fx, fy) = block_base(img, [t[0] + lay.q[0][0], t[1] + lay.q[0][1]]);
             nv = lay.npat;
-        } else if let (true, true, Some(g)) = (inside, upright, grid) {
-            // translation only: the grid's shared weights
-            let (x, y) = (t[0] + lay.q[0][0], t[1] + lay.q[0][1]);
-            let (ix, iy) = (x.floor(), y.floor());
-            let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
-            let w = img.width;
-            let d = &img.data;
-            for (v, off) in vals[..n].iter_mut().zip(&g.off[..n]) {
-                let k = (b as isize + off) as usize;
-                let (a, bb, c, e) = (d[k], d[k + 1], d[k + w], d[k + w + 1]);
-                let top = a + fx * (bb - a);
-                let bot = c + fx * (e - c);
-                *v = top + fy * (bot - top);
-            }
-            ok[..n].fill(1.0);
-            nv = n;
+            (sum, r2, inc) = block_step::<AVX2>(&img.data, k, img.width, [fx, fy], lay, tmpl);
         } else {
-            let mut cnt = 0;
-            for i in 0..n {
-                let q = lay.q[i];
-                let x = c * q[0] - s * q[1] + t[0];
-                let y = s * q[0] + c * q[1] + t[1];
-                if tmpl.valid[i] != 0.0 && (inside || img.contains(x, y, BORDER)) {
-                    vals[i] = img.interp(x, y);
-                    ok[i] = 1.0;
-                    cnt += 1;
-                } else {
-                    vals[i] = 0.0;
-                    ok[i] = 0.0;
+            if upright && lay.block {
+                // translation only, the block overhangs the border (or the template lacks
+                // points): masked per slot
+                let mut buf = [0.0f32; SPAN * SPAN];
+                let b = [t[0] + lay.q[0][0], t[1] + lay.q[0][1]];
+                let (fx, fy) = gather_block(img, b, &mut buf);
+                sample_block_in(&buf, 0, SPAN, fx, fy, &mut vals);
+                nv = border_mask(img, lay, *t, &tmpl.valid, &mut ok);
+                for (v, m) in vals.iter_mut().zip(&ok) {
+                    *v *= m;
                 }
+            } else if let (true, true, Some(g)) = (inside, upright, grid) {
+                // translation only: the grid's shared weights
+                let (x, y) = (t[0] + lay.q[0][0], t[1] + lay.q[0][1]);
+                let (ix, iy) = (x.floor(), y.floor());
+                let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
+                let w = img.width;
+                let d = &img.data;
+                for (v, off) in vals[..n].iter_mut().zip(&g.off[..n]) {
+                    let k = (b as isize + off) as usize;
+                    let (a, bb, c, e) = (d[k], d[k + 1], d[k + w], d[k + w + 1]);
+                    let top = a + fx * (bb - a);
+                    let bot = c + fx * (e - c);
+                    *v = top + fy * (bot - top);
+                }
+                ok[..n].fill(1.0);
+                nv = n;
+            } else {
+                let mut cnt = 0;
+                for i in 0..n {
+                    let q = lay.q[i];
+                    let x = c * q[0] - s * q[1] + t[0];
+                    let y = s * q[0] + c * q[1] + t[1];
+                    if tmpl.valid[i] != 0.0 && (inside || img.contains(x, y, BORDER)) {
+                        vals[i] = img.interp(x, y);
+                        ok[i] = 1.0;
+                        cnt += 1;
+                    } else {
+                        vals[i] = 0.0;
+                        ok[i] = 0.0;
+                    }
+                }
+                nv = cnt;
             }
-            nv = cnt;
+            (sum, r2, inc) = residual_step(&vals, &ok, nv, tmpl);
         }
-        let sum = lanes_sum(&vals);
+        let r2 = r2 / nv as f32;
         let positive = sum > f32::EPSILON;
         if 2 * nv <= lay.npat || !positive {
             if it == 0 {
@@ -560,17 +799,6 @@ fn align_level(
             }
             break;
         }
-        let scale = nv as f32 / sum;
-        let mut r = [0.0f32; SLOTS];
-        for k in 0..SLOTS {
-            r[k] = (vals[k] * scale - tmpl.d[k]) * ok[k];
-        }
-        let r2 = lanes_dot(&r, &r) / nv as f32;
-        let inc = [
-            -lanes_dot(&tmpl.hj[0], &r),
-            -lanes_dot(&tmpl.hj[1], &r),
-            -lanes_dot(&tmpl.hj[2], &r),
-        ];
         if r2 < best.0 {
             best = (r2, *t, *cs);
         }
@@ -636,11 +864,11 @@ pub fn track(
         // SAFETY: the CPU has AVX2 (checked above).
         return unsafe { track_avx2(old, new, p_old, guess, &lay, p) };
     }
-    track_impl(old, new, p_old, guess, &lay, p)
+    track_impl::<false>(old, new, p_old, guess, &lay, p)
 }
 
 #[inline(always)]
-fn track_impl(
+fn track_impl<const AVX2: bool>(
     old: &Pyramid,
     new: &Pyramid,
     p_old: [f32; 2],
@@ -683,7 +911,7 @@ fn track_impl(
             (Some(g), _) => Some(g.for_width(lay.n, wn)),
             _ => None,
         };
-        if !align_level(
+        if !align_level::<AVX2>(
             &new.levels[l],
             &tmpl,
             lay,
@@ -764,11 +992,11 @@ pub fn track_fb_layout(
         // SAFETY: the CPU has AVX2 (checked above).
         return unsafe { track_fb_avx2(old, new, p_old, guess, lay, p) };
     }
-    track_fb_impl(old, new, p_old, guess, lay, p)
+    track_fb_impl::<false>(old, new, p_old, guess, lay, p)
 }
 
 #[inline(always)]
-fn track_fb_impl(
+fn track_fb_impl<const AVX2: bool>(
     old: &Pyramid,
     new: &Pyramid,
     p_old: [f32; 2],
@@ -776,7 +1004,7 @@ fn track_fb_impl(
     lay: &Layout,
     p: &TrackParams,
 ) -> Option<[f32; 2]> {
-    let fwd = track_impl(old, new, p_old, guess, lay, p)?;
+    let fwd = track_impl::<AVX2>(old, new, p_old, guess, lay, p)?;
     let back_guess = [
         fwd[0] - (guess[0] - p_old[0]),
         fwd[1] - (guess[1] - p_old[1]),
@@ -793,14 +1021,14 @@ fn track_fb_impl(
         levels: back_levels,
         ..*p
     };
-    let back = track_impl(new, old, fwd, back_guess, lay, &pb)?;
+    let back = track_impl::<AVX2>(new, old, fwd, back_guess, lay, &pb)?;
     let (dx, dy) = (back[0] - p_old[0], back[1] - p_old[1]);
     (dx * dx + dy * dy < p.max_recovered_dist2).then_some(fwd)
 }
 
-// The same code compiled for AVX2 (wider vectors for the 64-slot loops), chosen at run time.
-// Neither build fuses multiply-adds and both sum in the same order: results are bit for bit
-// the same.
+// The same code compiled for AVX2 (wider vectors for the 64-slot loops, and the block's
+// iterate in registers, `block_step_avx2`), chosen at run time. Neither build fuses
+// multiply-adds and both sum in the same order: results are bit for bit the same.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn track_avx2(
@@ -811,7 +1039,7 @@ fn track_avx2(
     lay: &Layout,
     p: &TrackParams,
 ) -> Option<[f32; 2]> {
-    track_impl(old, new, p_old, guess, lay, p)
+    track_impl::<true>(old, new, p_old, guess, lay, p)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -824,7 +1052,7 @@ fn track_fb_avx2(
     lay: &Layout,
     p: &TrackParams,
 ) -> Option<[f32; 2]> {
-    track_fb_impl(old, new, p_old, guess, lay, p)
+    track_fb_impl::<true>(old, new, p_old, guess, lay, p)
 }
 
 #[cfg(test)]
@@ -920,8 +1148,17 @@ mod tests {
                     };
                     let (mut ta, mut ca) = (start, [1.0f32, 0.0]);
                     let (mut tb, mut cb) = (start, [1.0f32, 0.0]);
-                    let ra = align_level(&moved, &a, &fast, g.as_ref(), &mut ta, &mut ca, &params);
-                    let rb = align_level(&moved, &b, &plain, None, &mut tb, &mut cb, &params);
+                    let ra = align_level::<false>(
+                        &moved,
+                        &a,
+                        &fast,
+                        g.as_ref(),
+                        &mut ta,
+                        &mut ca,
+                        &params,
+                    );
+                    let rb =
+                        align_level::<false>(&moved, &b, &plain, None, &mut tb, &mut cb, &params);
                     assert_eq!(ra, rb);
                     if ra {
                         assert!((ta[0] - tb[0]).abs() < 1e-3 && (ta[1] - tb[1]).abs() < 1e-3);
@@ -931,5 +1168,135 @@ mod tests {
         }
         let l50 = Layout::new(&Pattern::Pattern50.points());
         assert!(!l50.block && l50.grid.is_none());
+    }
+
+    /// The block's iterate in AVX2 registers gives the portable form's sum, `rᵀr` and step bit
+    /// for bit, with and without rotation, and so does a whole track.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn block_step_avx2_equals_portable_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        let lay = Layout::new(&Pattern::Pattern51.points());
+        let img = noise_image(90, 70, 4);
+        let moved = noise_image(90, 70, 8);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let bits = |x: (f32, f32, [f32; 3])| [x.0, x.1, x.2[0], x.2[1], x.2[2]].map(f32::to_bits);
+        for i in 0..500 {
+            let p = [rng.random_range(8.0..80.0), rng.random_range(8.0..60.0)];
+            let tmpl = Template::new(&img, p, &lay, None, i % 2 == 0).unwrap();
+            let q = [
+                p[0] + rng.random_range(-1.0..1.0),
+                p[1] + rng.random_range(-1.0..1.0),
+            ];
+            let (k, fx, fy) = block_base(&moved, [q[0] + lay.q[0][0], q[1] + lay.q[0][1]]);
+            let d = &moved.data;
+            let portable = block_step::<false>(d, k, moved.width, [fx, fy], &lay, &tmpl);
+            // SAFETY: the CPU has AVX2 (checked above).
+            let simd = unsafe { block_step_avx2(d, k, moved.width, [fx, fy], &lay, &tmpl) };
+            assert_eq!(bits(portable), bits(simd), "{portable:?} against {simd:?}");
+            assert!(portable.2[0] != 0.0 && (portable.2[2] != 0.0) == tmpl.rotation);
+        }
+        let (old, new) = (Pyramid::from_f32(img, 2), Pyramid::from_f32(moved, 2));
+        let prm = TrackParams {
+            levels: 2,
+            max_iterations: 5,
+            convergence_eps: 0.01,
+            rotation_levels: 1,
+            max_recovered_dist2: 0.04,
+        };
+        for _ in 0..300 {
+            let p = [rng.random_range(3.0..87.0), rng.random_range(3.0..67.0)];
+            let g = [
+                p[0] + rng.random_range(-2.0..2.0),
+                p[1] + rng.random_range(-2.0..2.0),
+            ];
+            let a = track_fb_impl::<false>(&old, &new, p, g, &lay, &prm);
+            // SAFETY: the CPU has AVX2 (checked above).
+            let b = unsafe { track_fb_avx2(&old, &new, p, g, &lay, &prm) };
+            assert_eq!(
+                a.map(|v| v.map(f32::to_bits)),
+                b.map(|v| v.map(f32::to_bits))
+            );
+        }
+    }
+
+    /// Near the border, where the block overhangs the image, the masked block gives what
+    /// per-point sampling does: the same points take part (also wherever a point crosses the
+    /// border test), their templates agree to f32 rounding, and so do the aligned positions,
+    /// on an image barely larger than a patch too.
+    #[test]
+    fn overhanging_blocks_equal_per_point_sampling() {
+        let pattern = Pattern::Pattern51.points();
+        let fast = Layout::new(&pattern);
+        let plain = Layout::build(&pattern, false);
+        assert!(fast.block);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (mut overhanging, mut partial) = (0, 0);
+        for (w, h) in [(60, 45), (13, 11)] {
+            let img = noise_image(w, h, 5);
+            let moved = noise_image(w, h, 5);
+            for _ in 0..3000 {
+                let p = [
+                    rng.random_range(-1.0..w as f32),
+                    rng.random_range(-1.0..h as f32),
+                ];
+                if !img.contains(p[0], p[1], BORDER) {
+                    continue;
+                }
+                let rotation = rng.random_bool(0.5);
+                let a = Template::new(&img, p, &fast, None, rotation);
+                let b = Template::new(&img, p, &plain, None, rotation);
+                assert_eq!(a.is_some(), b.is_some(), "template at {p:?}");
+                let (Some(a), Some(b)) = (a, b) else {
+                    continue;
+                };
+                if img.contains(p[0], p[1], BORDER + fast.radius) {
+                    continue;
+                }
+                overhanging += 1;
+                partial += (b.nv < pattern.len()) as usize;
+                assert_eq!(a.nv, b.nv, "points taking part at {p:?}");
+                let scale = b.hj.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+                for (i, &k) in fast.slot_of[..pattern.len()].iter().enumerate() {
+                    assert_eq!(a.valid[k], b.valid[i], "point {i} at {p:?}");
+                    assert!((a.d[k] - b.d[i]).abs() < 1e-4 * b.d[i].abs().max(1.0));
+                    for r in 0..3 {
+                        assert!((a.hj[r][k] - b.hj[r][i]).abs() < 1e-3 * scale);
+                    }
+                }
+                // Starting half a pixel or more off, the iterates cross the border test.
+                let start = [
+                    p[0] + rng.random_range(-1.5..1.5),
+                    p[1] + rng.random_range(-1.5..1.5),
+                ];
+                if !moved.contains(start[0], start[1], BORDER) {
+                    continue;
+                }
+                let params = TrackParams {
+                    levels: 0,
+                    max_iterations: 5,
+                    convergence_eps: 0.0,
+                    rotation_levels: 0,
+                    max_recovered_dist2: 0.04,
+                };
+                let (mut ta, mut ca) = (start, [1.0f32, 0.0]);
+                let (mut tb, mut cb) = (start, [1.0f32, 0.0]);
+                let ra = align_level::<false>(&moved, &a, &fast, None, &mut ta, &mut ca, &params);
+                let rb = align_level::<false>(&moved, &b, &plain, None, &mut tb, &mut cb, &params);
+                assert_eq!(ra, rb, "alignment from {start:?}");
+                if ra {
+                    let d = (ta[0] - tb[0]).abs().max((ta[1] - tb[1]).abs());
+                    assert!(d < 1e-3, "{ta:?} against {tb:?}");
+                }
+            }
+        }
+        // the border cases were met, with points outside
+        assert!(
+            overhanging > 500 && partial > 200,
+            "{overhanging} {partial}"
+        );
     }
 }
