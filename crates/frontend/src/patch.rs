@@ -356,11 +356,22 @@ struct Template {
 }
 
 impl Template {
+    /// A zero template, to be filled by [`Template::fill`].
+    fn empty() -> Template {
+        Template {
+            nv: 0,
+            valid: [0.0; SLOTS],
+            d: [0.0; SLOTS],
+            hj: [[0.0; SLOTS]; 3],
+            rotation: false,
+        }
+    }
+
     /// Builds the template at `p` (level pixels) from the pattern points inside the image;
     /// `None` if half of them or more are outside, the mean is not positive or `H` is
     /// singular. `rotation = false` estimates translation only. `grid`: the layout's grid for
     /// this image's width.
-    #[inline(always)]
+    #[cfg(test)]
     fn new(
         img: &ImageF32,
         p: [f32; 2],
@@ -368,18 +379,41 @@ impl Template {
         grid: Option<&Grid>,
         rotation: bool,
     ) -> Option<Template> {
+        let mut t = Template::empty();
+        t.fill::<false>(img, p, lay, grid, rotation).then_some(t)
+    }
+
+    /// [`Template::new`] into `self` (whose earlier contents do not matter; a translation-only
+    /// template leaves the θ row, which nothing reads then); `false` where `new` gives `None`.
+    /// `AVX2`: the whole translation-only block in registers ([`Template::fill_block_avx2`];
+    /// callers compiled for AVX2 only).
+    #[inline(always)]
+    fn fill<const AVX2: bool>(
+        &mut self,
+        img: &ImageF32,
+        p: [f32; 2],
+        lay: &Layout,
+        grid: Option<&Grid>,
+        rotation: bool,
+    ) -> bool {
         let n = lay.n;
-        let mut t = Template {
-            nv: 0,
-            valid: [0.0; SLOTS],
-            d: [0.0; SLOTS],
-            hj: [[0.0; SLOTS]; 3],
-            rotation,
-        };
+        let t = self;
+        t.rotation = rotation;
         let mut v = [0.0f32; SLOTS];
         let mut gx = [0.0f32; SLOTS];
         let mut gy = [0.0f32; SLOTS];
         let full = img.contains(p[0], p[1], BORDER + lay.radius);
+        #[cfg(target_arch = "x86_64")]
+        if AVX2 && lay.block && full && !rotation {
+            let (k, fx, fy) = block_base(img, [p[0] + lay.q[0][0], p[1] + lay.q[0][1]]);
+            // SAFETY: AVX2 = true only in code compiled for AVX2 (track_avx2, track_fb_avx2),
+            // which runs after the CPU was found to have it.
+            return unsafe { t.fill_block_avx2(&img.data, k, img.width, [fx, fy], lay) };
+        }
+        if !(lay.block && full) {
+            // the paths below set only the slots that take part
+            t.valid = [0.0; SLOTS];
+        }
         let nv;
         if lay.block && full {
             sample_block_grad(
@@ -451,15 +485,16 @@ impl Template {
         let sum = lanes_sum(&v);
         let positive = sum > f32::EPSILON * nv as f32 && sum.is_finite();
         if 2 * nv <= lay.npat || !positive {
-            return None;
+            return false;
         }
         t.nv = nv;
         let inv_s = 1.0 / sum;
         let scale = nv as f32 * inv_s;
         let [j0, j1, j2] = &mut t.hj;
         if !rotation {
-            // Translation only: the θ row stays zero, and θ decoupled (H₂₂ = 1) keeps H
-            // invertible; the same values as the 3-parameter form, without its zero work.
+            // Translation only: θ decoupled (H₂₂ = 1) keeps H invertible, and the θ row is
+            // left alone (zero from `new`; nothing reads it): the values of the 3-parameter
+            // form, without its zero work.
             let jsum = [lanes_sum(&gx), lanes_sum(&gy)];
             for k in 0..SLOTS {
                 let ii = v[k] * inv_s;
@@ -475,13 +510,15 @@ impl Template {
                 0.0,
                 1.0,
             ];
-            let hi = inv3_sym(&h)?;
+            let Some(hi) = inv3_sym(&h) else {
+                return false;
+            };
             for k in 0..SLOTS {
                 let (a, b) = (j0[k], j1[k]);
                 j0[k] = hi[0] * a + hi[1] * b;
                 j1[k] = hi[1] * a + hi[3] * b;
             }
-            return Some(t);
+            return true;
         }
         // ∂I/∂ξ for ξ = (tx, ty, θ): g · (1, 0), g · (0, 1), g · (−q_y, q_x).
         let mut jr = [0.0f32; SLOTS];
@@ -506,15 +543,175 @@ impl Template {
             lanes_dot(j1, j2),
             lanes_dot(j2, j2),
         ];
-        let hi = inv3_sym(&h)?;
+        let Some(hi) = inv3_sym(&h) else {
+            return false;
+        };
         for k in 0..SLOTS {
             let (a, b, c) = (j0[k], j1[k], j2[k]);
             j0[k] = hi[0] * a + hi[1] * b + hi[2] * c;
             j1[k] = hi[1] * a + hi[3] * b + hi[4] * c;
             j2[k] = hi[2] * a + hi[4] * b + hi[5] * c;
         }
-        Some(t)
+        true
     }
+
+    /// [`Template::fill`] of a translation-only template whose whole block is inside the image,
+    /// its top-left pixel index `k` of `d` (rows `stride` apart, bilinear fractions `f`), in
+    /// AVX2 registers, one block row per vector: every lane does the portable form's
+    /// operations in its order (no fused multiply-add; sums down the rows, then the lanes as
+    /// [`reduce8`] pairs them), so the template is the same bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn fill_block_avx2(
+        &mut self,
+        d: &[f32],
+        k: usize,
+        stride: usize,
+        f: [f32; 2],
+        lay: &Layout,
+    ) -> bool {
+        use std::arch::x86_64::*;
+        let rows = &d[k..k + BLOCK * stride + SPAN];
+        let row = |r: usize| -> &[f32] { &rows[r * stride..r * stride + SPAN] };
+        let (vfx, vfy) = (_mm256_set1_ps(f[0]), _mm256_set1_ps(f[1]));
+        // (row_lerp) g = r[x+1] − r[x], h = r[x] + fx·g
+        let lerp = |r: &[f32]| {
+            // SAFETY: r holds 9 values, so both 8-wide loads are in bounds.
+            let (a, b) = unsafe {
+                (
+                    _mm256_loadu_ps(r.as_ptr()),
+                    _mm256_loadu_ps(r.as_ptr().add(1)),
+                )
+            };
+            let g = _mm256_sub_ps(b, a);
+            (_mm256_add_ps(a, _mm256_mul_ps(vfx, g)), g)
+        };
+        let mut v = [_mm256_setzero_ps(); BLOCK];
+        let mut gx = [_mm256_setzero_ps(); BLOCK];
+        let mut gy = [_mm256_setzero_ps(); BLOCK];
+        let (mut sv, mut sx, mut sy) = (
+            _mm256_setzero_ps(),
+            _mm256_setzero_ps(),
+            _mm256_setzero_ps(),
+        );
+        let (mut top, mut gt) = lerp(row(0));
+        for r in 0..BLOCK {
+            let (bot, gb) = lerp(row(r + 1));
+            let m = lane(&lay.mask, r);
+            v[r] = _mm256_mul_ps(
+                _mm256_add_ps(top, _mm256_mul_ps(vfy, _mm256_sub_ps(bot, top))),
+                m,
+            );
+            gx[r] = _mm256_mul_ps(
+                _mm256_add_ps(gt, _mm256_mul_ps(vfy, _mm256_sub_ps(gb, gt))),
+                m,
+            );
+            gy[r] = _mm256_mul_ps(_mm256_sub_ps(bot, top), m);
+            sv = _mm256_add_ps(sv, v[r]);
+            sx = _mm256_add_ps(sx, gx[r]);
+            sy = _mm256_add_ps(sy, gy[r]);
+            (top, gt) = (bot, gb);
+        }
+        let nv = lay.npat;
+        let sum = reduce_lanes(sv);
+        let positive = sum > f32::EPSILON * nv as f32 && sum.is_finite();
+        if 2 * nv <= lay.npat || !positive {
+            return false;
+        }
+        self.valid = lay.mask;
+        self.nv = nv;
+        let inv_s = 1.0 / sum;
+        let scale = nv as f32 * inv_s;
+        let (vinv, vscale) = (_mm256_set1_ps(inv_s), _mm256_set1_ps(scale));
+        let (js0, js1) = (
+            _mm256_set1_ps(reduce_lanes(sx)),
+            _mm256_set1_ps(reduce_lanes(sy)),
+        );
+        let (mut h00, mut h01, mut h11) = (
+            _mm256_setzero_ps(),
+            _mm256_setzero_ps(),
+            _mm256_setzero_ps(),
+        );
+        let mut j0 = [_mm256_setzero_ps(); BLOCK];
+        let mut j1 = [_mm256_setzero_ps(); BLOCK];
+        for r in 0..BLOCK {
+            let ii = _mm256_mul_ps(v[r], vinv);
+            j0[r] = _mm256_mul_ps(vscale, _mm256_sub_ps(gx[r], _mm256_mul_ps(ii, js0)));
+            j1[r] = _mm256_mul_ps(vscale, _mm256_sub_ps(gy[r], _mm256_mul_ps(ii, js1)));
+            store_lane(&mut self.d, r, _mm256_mul_ps(v[r], vscale));
+            h00 = _mm256_add_ps(h00, _mm256_mul_ps(j0[r], j0[r]));
+            h01 = _mm256_add_ps(h01, _mm256_mul_ps(j0[r], j1[r]));
+            h11 = _mm256_add_ps(h11, _mm256_mul_ps(j1[r], j1[r]));
+        }
+        let h = [
+            reduce_lanes(h00),
+            reduce_lanes(h01),
+            0.0,
+            reduce_lanes(h11),
+            0.0,
+            1.0,
+        ];
+        let Some(hi) = inv3_sym(&h) else {
+            return false;
+        };
+        let (a0, a1, a3) = (
+            _mm256_set1_ps(hi[0]),
+            _mm256_set1_ps(hi[1]),
+            _mm256_set1_ps(hi[3]),
+        );
+        let [o0, o1, _] = &mut self.hj;
+        for r in 0..BLOCK {
+            let (a, b) = (j0[r], j1[r]);
+            store_lane(
+                o0,
+                r,
+                _mm256_add_ps(_mm256_mul_ps(a0, a), _mm256_mul_ps(a1, b)),
+            );
+            store_lane(
+                o1,
+                r,
+                _mm256_add_ps(_mm256_mul_ps(a1, a), _mm256_mul_ps(a3, b)),
+            );
+        }
+        true
+    }
+}
+
+/// Block row `r` (slots `8r..8r+8`) of a slot array as an AVX2 vector.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn lane(a: &[f32; SLOTS], r: usize) -> std::arch::x86_64::__m256 {
+    let row: &[f32; BLOCK] = a[r * BLOCK..r * BLOCK + BLOCK].try_into().expect("8 slots");
+    // SAFETY: `row` holds the 8 values loaded.
+    unsafe { std::arch::x86_64::_mm256_loadu_ps(row.as_ptr()) }
+}
+
+/// Stores `v` into block row `r` of a slot array.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn store_lane(a: &mut [f32; SLOTS], r: usize, v: std::arch::x86_64::__m256) {
+    let row: &mut [f32; BLOCK] = (&mut a[r * BLOCK..r * BLOCK + BLOCK])
+        .try_into()
+        .expect("8 slots");
+    // SAFETY: `row` holds the 8 values stored.
+    unsafe { std::arch::x86_64::_mm256_storeu_ps(row.as_mut_ptr(), v) }
+}
+
+/// The sum of an AVX2 vector's lanes in [`reduce8`]'s order,
+/// `((l0+l1)+(l2+l3)) + ((l4+l5)+(l6+l7))`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn reduce_lanes(v: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let h = _mm256_hadd_ps(v, v);
+    let h = _mm256_hadd_ps(h, h);
+    _mm_cvtss_f32(_mm_add_ss(
+        _mm256_castps256_ps128(h),
+        _mm256_extractf128_ps::<1>(h),
+    ))
 }
 
 /// Inverse of a symmetric 3×3 matrix given by its upper triangle (00 01 02 11 12 22).
@@ -667,19 +864,6 @@ fn block_step_avx2(
         };
         _mm256_add_ps(a, _mm256_mul_ps(vfx, _mm256_sub_ps(b, a)))
     };
-    let lane = |a: &[f32; SLOTS], r: usize| {
-        // SAFETY: r < 8, so the 8 values from r·8 are inside the 64.
-        unsafe { _mm256_loadu_ps(a.as_ptr().add(r * BLOCK)) }
-    };
-    let reduce = |v: __m256| {
-        // ((l0+l1)+(l2+l3)) + ((l4+l5)+(l6+l7)), as reduce8
-        let h = _mm256_hadd_ps(v, v);
-        let h = _mm256_hadd_ps(h, h);
-        _mm_cvtss_f32(_mm_add_ss(
-            _mm256_castps256_ps128(h),
-            _mm256_extractf128_ps::<1>(h),
-        ))
-    };
     let mut v = [_mm256_setzero_ps(); BLOCK];
     let mut acc = _mm256_setzero_ps();
     let mut top = lerp(row(0));
@@ -690,7 +874,7 @@ fn block_step_avx2(
         acc = _mm256_add_ps(acc, *vr);
         top = bot;
     }
-    let sum = reduce(acc);
+    let sum = reduce_lanes(acc);
     let scale = _mm256_set1_ps(lay.npat as f32 / sum);
     let [h0, h1, h2] = &tmpl.hj;
     let (mut rr, mut i0, mut i1, mut i2) = (
@@ -709,8 +893,16 @@ fn block_step_avx2(
             i2 = _mm256_add_ps(i2, _mm256_mul_ps(lane(h2, r), e));
         }
     }
-    let inc2 = if tmpl.rotation { -reduce(i2) } else { 0.0 };
-    (sum, reduce(rr), [-reduce(i0), -reduce(i1), inc2])
+    let inc2 = if tmpl.rotation {
+        -reduce_lanes(i2)
+    } else {
+        0.0
+    };
+    (
+        sum,
+        reduce_lanes(rr),
+        [-reduce_lanes(i0), -reduce_lanes(i1), inc2],
+    )
 }
 
 /// Aligns `tmpl` (on the old image, at the layout's offsets) into `img`, refining the warp
@@ -880,6 +1072,7 @@ fn track_impl<const AVX2: bool>(
     let sc = 1.0 / (1u32 << top) as f32;
     let mut t = [guess[0] * sc, guess[1] * sc];
     let mut cs = [1.0f32, 0.0];
+    let mut tmpl = Template::empty();
     for l in (0..=top).rev() {
         if l < top {
             t = [t[0] * 2.0, t[1] * 2.0];
@@ -888,13 +1081,13 @@ fn track_impl<const AVX2: bool>(
         let po = [p_old[0] * sc, p_old[1] * sc];
         let (wo, wn) = (old.levels[l].width, new.levels[l].width);
         let g_old = lay.grid.map(|g| g.for_width(lay.n, wo));
-        let Some(tmpl) = Template::new(
+        if !tmpl.fill::<AVX2>(
             &old.levels[l],
             po,
             lay,
             g_old.as_ref(),
             l < p.rotation_levels,
-        ) else {
+        ) {
             if l == 0 {
                 return None;
             }
@@ -1170,8 +1363,8 @@ mod tests {
         assert!(!l50.block && l50.grid.is_none());
     }
 
-    /// The block's iterate in AVX2 registers gives the portable form's sum, `rᵀr` and step bit
-    /// for bit, with and without rotation, and so does a whole track.
+    /// The block's template and iterate in AVX2 registers give the portable form's template,
+    /// sum, `rᵀr` and step bit for bit, with and without rotation, and so does a whole track.
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn block_step_avx2_equals_portable_bit_for_bit() {
@@ -1187,6 +1380,13 @@ mod tests {
         for i in 0..500 {
             let p = [rng.random_range(8.0..80.0), rng.random_range(8.0..60.0)];
             let tmpl = Template::new(&img, p, &lay, None, i % 2 == 0).unwrap();
+            let mut simd = Template::empty();
+            assert!(simd.fill::<true>(&img, p, &lay, None, tmpl.rotation));
+            let all = |t: &Template| {
+                let rows = [t.valid, t.d, t.hj[0], t.hj[1], t.hj[2]];
+                (t.nv, rows.map(|r| r.map(f32::to_bits)))
+            };
+            assert!(all(&simd) == all(&tmpl), "template at {p:?}");
             let q = [
                 p[0] + rng.random_range(-1.0..1.0),
                 p[1] + rng.random_range(-1.0..1.0),
