@@ -8,6 +8,11 @@
 //! `J_i = ∂d_i(exp(ξ) q_i)/∂ξ = (N/S)(g_iᵀ[I₂ | (−q_y, q_x)ᵀ] − (I_i/S) Σ_k g_kᵀ[…])` is
 //! evaluated once on the template, `H = Σ J_iᵀJ_i`, and every iteration
 //! `W ← W · exp(−H⁻¹ Jᵀ r)`.
+//!
+//! Speed: the Pattern51 points fill an 8×8 block, so a translation-only template or iterate
+//! shares one set of bilinear weights and runs row-wise (in AVX2 registers where the CPU has
+//! them, the same arithmetic lane by lane, bit for bit the portable result); a block that
+//! overhangs the border is gathered and masked; one template buffer serves a track's levels.
 
 use crate::image::{ImageF32, Pyramid};
 use serde::{Deserialize, Serialize};
@@ -349,7 +354,8 @@ struct Template {
     /// 1.0 for the pattern points inside the image (the others take no part), else 0.0.
     valid: [f32; SLOTS],
     d: [f32; SLOTS],
-    /// `H⁻¹Jᵀ`, one row per parameter (tx, ty, θ); the θ row is zero without rotation.
+    /// `H⁻¹Jᵀ`, one row per parameter (tx, ty, θ); without rotation the θ row is not read
+    /// (zero from [`Template::new`], left as it was by [`Template::fill`]).
     hj: [[f32; SLOTS]; 3],
     /// Whether θ is estimated.
     rotation: bool,
@@ -1120,10 +1126,11 @@ fn track_impl<const AVX2: bool>(
 }
 
 /// Asks the cache for the pixels a track around `p` (level-0 px) reads on the finest
-/// `levels + 1` levels of `pyr`: the patch's rows with a few pixels' slack. A track is bound by
-/// the latency of these loads (a 752-px f32 row is 3 kB, so every patch row is its own cache
-/// line), and hinting the next job's while this one runs hides it. A hint only: the results do
-/// not change.
+/// `levels + 1` levels of `pyr`: the patch's rows with a few pixels' slack. Waiting for these
+/// loads is a good part of a track's time (a 752-px f32 row is 3 kB, so every patch row is its
+/// own cache line; a forward-backward track takes about 2 µs with its pixels in cache, about
+/// half again in a frame), and hinting the next job's while this one runs hides some of it. A
+/// hint only: the results do not change.
 #[inline]
 pub fn prefetch_patch(pyr: &Pyramid, p: [f32; 2], levels: usize) {
     #[cfg(not(target_arch = "x86_64"))]
