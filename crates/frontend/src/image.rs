@@ -284,11 +284,12 @@ fn down_row(src: &[f32], w: usize, h: usize, y: usize, out: &mut [f32], tmp: &mu
         *l = K[0] * (a + e) + K[1] * (b + d) + K[2] * c;
     }
     let (ev, od) = deint.split_at_mut(ne);
-    for (e, pair) in ev.iter_mut().zip(line.chunks(2)) {
+    for ((e, o), pair) in ev.iter_mut().zip(od.iter_mut()).zip(line.chunks_exact(2)) {
         *e = pair[0];
-    }
-    for (o, pair) in od.iter_mut().zip(line.chunks_exact(2)) {
         *o = pair[1];
+    }
+    if w % 2 == 1 {
+        ev[ne - 1] = line[w - 1];
     }
     let (ev, od) = (&*ev, &*od);
     // dst(x) = K0 (e[x-1] + e[x+1]) + K1 (o[x-1] + o[x]) + K2 e[x], with e/o the even/odd
