@@ -336,11 +336,16 @@ fn border_mask(
     valid: &[f32; SLOTS],
     ok: &mut [f32; SLOTS],
 ) -> usize {
+    // `img.contains(x, y, BORDER)` with its bounds computed once, branch-free (vectorizes)
+    let (x_hi, y_hi) = (
+        img.width as f32 - 1.0 - BORDER,
+        img.height as f32 - 1.0 - BORDER,
+    );
     let mut nv = 0;
     for k in 0..SLOTS {
         let (x, y) = (lay.q[k][0] + p[0], lay.q[k][1] + p[1]);
-        let inside = valid[k] != 0.0 && img.contains(x, y, BORDER);
-        ok[k] = if inside { 1.0 } else { 0.0 };
+        let inside = (valid[k] != 0.0) & (x >= BORDER) & (y >= BORDER) & (x <= x_hi) & (y <= y_hi);
+        ok[k] = inside as u32 as f32;
         nv += inside as usize;
     }
     nv
