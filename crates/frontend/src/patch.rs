@@ -1132,10 +1132,9 @@ fn track_impl<const AVX2: bool>(
 
 /// Asks the cache for the pixels a track around `p` (level-0 px) reads on the finest
 /// `levels + 1` levels of `pyr`: the patch's rows with a few pixels' slack. Waiting for these
-/// loads is a good part of a track's time (a 752-px f32 row is 3 kB, so every patch row is its
-/// own cache line; a forward-backward track takes about 2 µs with its pixels in cache, about
-/// half again in a frame), and hinting the next job's while this one runs hides some of it. A
-/// hint only: the results do not change.
+/// loads is part of a track's time (a 752-px f32 row is 3 kB, so every patch row is its own
+/// cache line; a track runs faster with its pixels in cache than in a frame), and hinting the
+/// next job's while this one runs hides some of it. A hint only: the results do not change.
 #[inline]
 pub fn prefetch_patch(pyr: &Pyramid, p: [f32; 2], levels: usize) {
     #[cfg(not(target_arch = "x86_64"))]
