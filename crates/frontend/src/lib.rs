@@ -326,7 +326,6 @@ fn check_config(cfg: &FrontEndConfig) -> Result<(), FrontEndError> {
     Ok(())
 }
 
-/// Runs `f` on every job, in parallel if asked.
 /// Coarsest level a frame-to-frame track starts from, given how far its last track ended from
 /// its guess (`corr`, px; NaN: unknown, all `levels`): enough levels to cover `2·corr + 1` px
 /// at one level-px per level, as the backward check ([`patch::track_fb`]) does. A point whose
@@ -343,6 +342,7 @@ fn fwd_levels(corr: f32, levels: usize) -> usize {
     top
 }
 
+/// Runs `f` on every job, in parallel if asked.
 fn run<T: Send, F: Fn(&mut T) + Sync + Send>(parallel: bool, items: &mut [T], f: F) {
     if parallel && items.len() > 8 {
         items.par_iter_mut().with_min_len(4).for_each(f);

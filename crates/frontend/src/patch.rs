@@ -142,6 +142,12 @@ pub struct Layout {
 }
 
 impl Layout {
+    /// Where the first slot's offset lands around `p` (the block's or grid's origin).
+    #[inline(always)]
+    fn first_at(&self, p: [f32; 2]) -> [f32; 2] {
+        [p[0] + self.q[0][0], p[1] + self.q[0][1]]
+    }
+
     /// The layout of `pattern` (at most [`MAX_PATTERN`] points).
     pub fn new(pattern: &[[f32; 2]]) -> Layout {
         Self::build(pattern, true)
@@ -416,7 +422,7 @@ impl Template {
         let full = img.contains(p[0], p[1], BORDER + lay.radius);
         #[cfg(target_arch = "x86_64")]
         if AVX2 && lay.block && full && !rotation {
-            let (k, fx, fy) = block_base(img, [p[0] + lay.q[0][0], p[1] + lay.q[0][1]]);
+            let (k, fx, fy) = block_base(img, lay.first_at(p));
             // SAFETY: AVX2 = true only in code compiled for AVX2 (track_avx2, track_fb_avx2),
             // which runs after the CPU was found to have it.
             return unsafe { t.fill_block_avx2(&img.data, k, img.width, [fx, fy], lay) };
@@ -426,29 +432,19 @@ impl Template {
             t.valid = [0.0; SLOTS];
         }
         let nv;
-        if lay.block && full {
-            sample_block_grad(
-                img,
-                [p[0] + lay.q[0][0], p[1] + lay.q[0][1]],
-                &mut v,
-                &mut gx,
-                &mut gy,
-            );
-            for k in 0..SLOTS {
-                let m = lay.mask[k];
-                v[k] *= m;
-                gx[k] *= m;
-                gy[k] *= m;
+        if lay.block {
+            let b = lay.first_at(p);
+            if full {
+                sample_block_grad(img, b, &mut v, &mut gx, &mut gy);
+                t.valid = lay.mask;
+                nv = lay.npat;
+            } else {
+                // the block overhangs the border: masked per slot
+                let mut buf = [0.0f32; SPAN * SPAN];
+                let (fx, fy) = gather_block(img, b, &mut buf);
+                sample_block_grad_in(&buf, 0, SPAN, fx, fy, &mut v, &mut gx, &mut gy);
+                nv = border_mask(img, lay, p, &lay.mask, &mut t.valid);
             }
-            t.valid = lay.mask;
-            nv = lay.npat;
-        } else if lay.block {
-            // the block overhangs the border: masked per slot
-            let mut buf = [0.0f32; SPAN * SPAN];
-            let b = [p[0] + lay.q[0][0], p[1] + lay.q[0][1]];
-            let (fx, fy) = gather_block(img, b, &mut buf);
-            sample_block_grad_in(&buf, 0, SPAN, fx, fy, &mut v, &mut gx, &mut gy);
-            nv = border_mask(img, lay, p, &lay.mask, &mut t.valid);
             for k in 0..SLOTS {
                 let m = t.valid[k];
                 v[k] *= m;
@@ -456,7 +452,7 @@ impl Template {
                 gy[k] *= m;
             }
         } else if let (Some(g), true) = (grid, full) {
-            let (x, y) = (p[0] + lay.q[0][0], p[1] + lay.q[0][1]);
+            let [x, y] = lay.first_at(p);
             let (ix, iy) = (x.floor(), y.floor());
             let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
             let w = img.width;
@@ -582,21 +578,8 @@ impl Template {
         lay: &Layout,
     ) -> bool {
         use std::arch::x86_64::*;
-        let rows = &d[k..k + BLOCK * stride + SPAN];
-        let row = |r: usize| -> &[f32] { &rows[r * stride..r * stride + SPAN] };
         let (vfx, vfy) = (_mm256_set1_ps(f[0]), _mm256_set1_ps(f[1]));
-        // (row_lerp) g = r[x+1] − r[x], h = r[x] + fx·g
-        let lerp = |r: &[f32]| {
-            // SAFETY: r holds 9 values, so both 8-wide loads are in bounds.
-            let (a, b) = unsafe {
-                (
-                    _mm256_loadu_ps(r.as_ptr()),
-                    _mm256_loadu_ps(r.as_ptr().add(1)),
-                )
-            };
-            let g = _mm256_sub_ps(b, a);
-            (_mm256_add_ps(a, _mm256_mul_ps(vfx, g)), g)
-        };
+        let lerp = |r: usize| row_lerp_avx2(block_row(d, k, stride, r), vfx);
         let mut v = [_mm256_setzero_ps(); BLOCK];
         let mut gx = [_mm256_setzero_ps(); BLOCK];
         let mut gy = [_mm256_setzero_ps(); BLOCK];
@@ -605,9 +588,9 @@ impl Template {
             _mm256_setzero_ps(),
             _mm256_setzero_ps(),
         );
-        let (mut top, mut gt) = lerp(row(0));
+        let (mut top, mut gt) = lerp(0);
         for r in 0..BLOCK {
-            let (bot, gb) = lerp(row(r + 1));
+            let (bot, gb) = lerp(r + 1);
             let m = lane(&lay.mask, r);
             v[r] = _mm256_mul_ps(
                 _mm256_add_ps(top, _mm256_mul_ps(vfy, _mm256_sub_ps(bot, top))),
@@ -686,6 +669,35 @@ impl Template {
         }
         true
     }
+}
+
+/// Row `r` (`0..=BLOCK`) of the `SPAN`×`SPAN` pixels under a block whose top-left pixel is
+/// index `k` of `d`, rows `stride` apart.
+#[inline(always)]
+fn block_row(d: &[f32], k: usize, stride: usize, r: usize) -> &[f32; SPAN] {
+    let i = k + r * stride;
+    d[i..i + SPAN].try_into().expect("9 pixels")
+}
+
+/// [`row_lerp`] of one row of 9 pixels in AVX2 registers: the interpolated values
+/// `r[x] + fx·g` and the differences `g = r[x+1] − r[x]`, the same operations per lane.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn row_lerp_avx2(
+    r: &[f32; SPAN],
+    fx: std::arch::x86_64::__m256,
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    // SAFETY: `r` holds 9 values, so both 8-wide loads are in bounds.
+    let (a, b) = unsafe {
+        (
+            _mm256_loadu_ps(r.as_ptr()),
+            _mm256_loadu_ps(r.as_ptr().add(1)),
+        )
+    };
+    let g = _mm256_sub_ps(b, a);
+    (_mm256_add_ps(a, _mm256_mul_ps(fx, g)), g)
 }
 
 /// Block row `r` (slots `8r..8r+8`) of a slot array as an AVX2 vector.
@@ -860,26 +872,13 @@ fn block_step_avx2(
     tmpl: &Template,
 ) -> (f32, f32, [f32; 3]) {
     use std::arch::x86_64::*;
-    // Row r's nine pixels are d[k + r·stride ..][..9] for r in 0..=8.
-    let rows = &d[k..k + BLOCK * stride + SPAN];
-    let row = |r: usize| -> &[f32] { &rows[r * stride..r * stride + SPAN] };
     let (vfx, vfy) = (_mm256_set1_ps(f[0]), _mm256_set1_ps(f[1]));
-    // (row_lerp) h = r[x] + fx·(r[x+1] − r[x])
-    let lerp = |r: &[f32]| {
-        // SAFETY: r holds 9 values, so both 8-wide loads are in bounds.
-        let (a, b) = unsafe {
-            (
-                _mm256_loadu_ps(r.as_ptr()),
-                _mm256_loadu_ps(r.as_ptr().add(1)),
-            )
-        };
-        _mm256_add_ps(a, _mm256_mul_ps(vfx, _mm256_sub_ps(b, a)))
-    };
+    let lerp = |r: usize| row_lerp_avx2(block_row(d, k, stride, r), vfx).0;
     let mut v = [_mm256_setzero_ps(); BLOCK];
     let mut acc = _mm256_setzero_ps();
-    let mut top = lerp(row(0));
+    let mut top = lerp(0);
     for (r, vr) in v.iter_mut().enumerate() {
-        let bot = lerp(row(r + 1));
+        let bot = lerp(r + 1);
         let o = _mm256_add_ps(top, _mm256_mul_ps(vfy, _mm256_sub_ps(bot, top)));
         *vr = _mm256_mul_ps(o, lane(&lay.mask, r));
         acc = _mm256_add_ps(acc, *vr);
@@ -916,6 +915,69 @@ fn block_step_avx2(
     )
 }
 
+/// The samples of one iterate off the block's fast path, into `vals` with `ok` (1.0 where a
+/// point takes part; returns their number): a translation-only block that overhangs the
+/// border (or whose template lacks points) masked per slot, the grid's shared weights, or
+/// per point (rotated, or other patterns). `inside`: the whole disc is in the image.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn sample_points(
+    img: &ImageF32,
+    tmpl: &Template,
+    lay: &Layout,
+    grid: Option<&Grid>,
+    t: [f32; 2],
+    cs: [f32; 2],
+    inside: bool,
+    vals: &mut [f32; SLOTS],
+    ok: &mut [f32; SLOTS],
+) -> usize {
+    let n = lay.n;
+    let upright = cs == [1.0, 0.0];
+    if upright && lay.block {
+        let mut buf = [0.0f32; SPAN * SPAN];
+        let (fx, fy) = gather_block(img, lay.first_at(t), &mut buf);
+        sample_block_in(&buf, 0, SPAN, fx, fy, vals);
+        let nv = border_mask(img, lay, t, &tmpl.valid, ok);
+        for (v, m) in vals.iter_mut().zip(ok.iter()) {
+            *v *= m;
+        }
+        nv
+    } else if let (true, true, Some(g)) = (inside, upright, grid) {
+        let [x, y] = lay.first_at(t);
+        let (ix, iy) = (x.floor(), y.floor());
+        let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
+        let w = img.width;
+        let d = &img.data;
+        for (v, off) in vals[..n].iter_mut().zip(&g.off[..n]) {
+            let k = (b as isize + off) as usize;
+            let (a, bb, c, e) = (d[k], d[k + 1], d[k + w], d[k + w + 1]);
+            let top = a + fx * (bb - a);
+            let bot = c + fx * (e - c);
+            *v = top + fy * (bot - top);
+        }
+        ok[..n].fill(1.0);
+        n
+    } else {
+        let (c, s) = (cs[0], cs[1]);
+        let mut cnt = 0;
+        for i in 0..n {
+            let q = lay.q[i];
+            let x = c * q[0] - s * q[1] + t[0];
+            let y = s * q[0] + c * q[1] + t[1];
+            if tmpl.valid[i] != 0.0 && (inside || img.contains(x, y, BORDER)) {
+                vals[i] = img.interp(x, y);
+                ok[i] = 1.0;
+                cnt += 1;
+            } else {
+                vals[i] = 0.0;
+                ok[i] = 0.0;
+            }
+        }
+        cnt
+    }
+}
+
 /// Aligns `tmpl` (on the old image, at the layout's offsets) into `img`, refining the warp
 /// (`t`: position, `cs`: cos/sin of the rotation) by up to `max_iterations` Gauss–Newton steps
 /// and keeping the iterate with the smallest mean squared residual (inverse-compositional steps
@@ -930,70 +992,24 @@ fn align_level<const AVX2: bool>(
     cs: &mut [f32; 2],
     p: &TrackParams,
 ) -> bool {
-    let n = lay.n;
     let mut vals = [0.0f32; SLOTS];
     let mut ok = [0.0f32; SLOTS];
     let mut best = (f32::INFINITY, *t, *cs);
     let complete = tmpl.nv == lay.npat;
     for it in 0..=p.max_iterations {
         let (c, s) = (cs[0], cs[1]);
-        let nv;
         // When the whole disc is inside, no point needs a bounds test.
         let inside = complete && img.contains(t[0], t[1], BORDER + lay.radius);
         let upright = *cs == [1.0, 0.0];
-        let (sum, r2, inc);
-        if inside && upright && lay.block {
+        let (nv, (sum, r2, inc)) = if inside && upright && lay.block {
             // translation only (the coarse levels, or no rotation): the block, row-wise
-            let (k, fx, fy) = block_base(img, [t[0] + lay.q[0][0], t[1] + lay.q[0][1]]);
-            nv = lay.npat;
-            (sum, r2, inc) = block_step::<AVX2>(&img.data, k, img.width, [fx, fy], lay, tmpl);
+            let (k, fx, fy) = block_base(img, lay.first_at(*t));
+            let step = block_step::<AVX2>(&img.data, k, img.width, [fx, fy], lay, tmpl);
+            (lay.npat, step)
         } else {
-            if upright && lay.block {
-                // translation only, the block overhangs the border (or the template lacks
-                // points): masked per slot
-                let mut buf = [0.0f32; SPAN * SPAN];
-                let b = [t[0] + lay.q[0][0], t[1] + lay.q[0][1]];
-                let (fx, fy) = gather_block(img, b, &mut buf);
-                sample_block_in(&buf, 0, SPAN, fx, fy, &mut vals);
-                nv = border_mask(img, lay, *t, &tmpl.valid, &mut ok);
-                for (v, m) in vals.iter_mut().zip(&ok) {
-                    *v *= m;
-                }
-            } else if let (true, true, Some(g)) = (inside, upright, grid) {
-                // translation only: the grid's shared weights
-                let (x, y) = (t[0] + lay.q[0][0], t[1] + lay.q[0][1]);
-                let (ix, iy) = (x.floor(), y.floor());
-                let (b, fx, fy) = (iy as usize * img.width + ix as usize, x - ix, y - iy);
-                let w = img.width;
-                let d = &img.data;
-                for (v, off) in vals[..n].iter_mut().zip(&g.off[..n]) {
-                    let k = (b as isize + off) as usize;
-                    let (a, bb, c, e) = (d[k], d[k + 1], d[k + w], d[k + w + 1]);
-                    let top = a + fx * (bb - a);
-                    let bot = c + fx * (e - c);
-                    *v = top + fy * (bot - top);
-                }
-                ok[..n].fill(1.0);
-                nv = n;
-            } else {
-                let mut cnt = 0;
-                for i in 0..n {
-                    let q = lay.q[i];
-                    let x = c * q[0] - s * q[1] + t[0];
-                    let y = s * q[0] + c * q[1] + t[1];
-                    if tmpl.valid[i] != 0.0 && (inside || img.contains(x, y, BORDER)) {
-                        vals[i] = img.interp(x, y);
-                        ok[i] = 1.0;
-                        cnt += 1;
-                    } else {
-                        vals[i] = 0.0;
-                        ok[i] = 0.0;
-                    }
-                }
-                nv = cnt;
-            }
-            (sum, r2, inc) = residual_step(&vals, &ok, nv, tmpl);
-        }
+            let nv = sample_points(img, tmpl, lay, grid, *t, *cs, inside, &mut vals, &mut ok);
+            (nv, residual_step(&vals, &ok, nv, tmpl))
+        };
         let r2 = r2 / nv as f32;
         let positive = sum > f32::EPSILON;
         if 2 * nv <= lay.npat || !positive {
@@ -1402,7 +1418,7 @@ mod tests {
                 p[0] + rng.random_range(-1.0..1.0),
                 p[1] + rng.random_range(-1.0..1.0),
             ];
-            let (k, fx, fy) = block_base(&moved, [q[0] + lay.q[0][0], q[1] + lay.q[0][1]]);
+            let (k, fx, fy) = block_base(&moved, lay.first_at(q));
             let d = &moved.data;
             let portable = block_step::<false>(d, k, moved.width, [fx, fy], &lay, &tmpl);
             // SAFETY: the CPU has AVX2 (checked above).
